@@ -1,0 +1,1 @@
+"""The synthetic ground-truth oracle: broadcast-like hockey video with exact truth."""
