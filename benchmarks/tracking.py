@@ -1,0 +1,230 @@
+"""Tracking benchmark: ours against baselines on the same clips, side by side, in one command.
+
+    .venv/bin/python benchmarks/tracking.py                      # held-out constructed clips
+    .venv/bin/python benchmarks/tracking.py --seeds 0-3          # the tuning seeds
+    .venv/bin/python benchmarks/tracking.py --clips DIR          # oracle renders (tasks/synth)
+    .venv/bin/python benchmarks/tracking.py --speed-only
+
+Trackers compared (all on the same detections):
+  sort            roboflow ``trackers`` SORTTracker (IoU + Kalman in pixels)
+  bytetrack       roboflow ``trackers`` ByteTrackTracker (two-stage, IoU in pixels)
+  strongsort_app  our tracker with the appearance-dominated StrongSORT-style preset
+                  (α = 0.98, pixel space, no team gating) — the published baseline
+  iou_pixel       our tracker, IoU-assisted cost (α = 0.3) but pixel space — the published idea
+  ours_online     our tracker, rink-space motion and gating, online output only
+  ours            ``track_game``: ours_online + offline back-fill of tentative frames, teams,
+                  and identity stitching (player_id scored separately as ``ours_player``)
+
+``trackers``, ``supervision`` and ``trackeval`` are optional: install with
+``pip install --no-deps trackers supervision pydeprecate trackeval`` (their declared
+dependency on the GUI ``opencv-python`` would replace cv2 headless). Missing ones are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tasks.detection.types import Detections  # noqa: E402
+from tasks.tracking import PRESETS, RinkTracker, track_game  # noqa: E402
+from tasks.tracking.metrics import evaluate_tracks  # noqa: E402
+from tasks.tracking.simulate import DetectionNoise, detections_from_truth, simulate_game  # noqa: E402
+
+NOISE = {
+    "clean": DetectionNoise(jitter=0.0, miss=0.0, false_positives=0.0, class_flip=0.0),
+    "noisy": DetectionNoise(),
+    "hard": DetectionNoise(jitter=0.06, miss=0.12, false_positives=1.0, class_flip=0.05),
+}
+
+
+def _seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def _library_tracker(name: str, fps: float) -> Any | None:
+    try:
+        import supervision  # noqa: F401
+        from trackers import ByteTrackTracker, SORTTracker
+    except ImportError:
+        return None
+    if name == "sort":
+        return SORTTracker(frame_rate=fps)
+    return ByteTrackTracker(frame_rate=fps)
+
+
+def run_library(tracker: Any, dets: list[Detections]) -> pd.DataFrame:
+    import supervision as sv
+
+    rows = []
+    for f, d in enumerate(dets):
+        sd = sv.Detections(xyxy=d.xyxy.astype(float).reshape(-1, 4), confidence=d.score.astype(float),
+                           class_id=d.class_id.astype(int))
+        out = tracker.update(sd)
+        for box, tid in zip(out.xyxy, out.tracker_id, strict=True):
+            if tid is not None and tid >= 0:
+                rows.append((f, int(tid), *box))
+    return pd.DataFrame(rows, columns=["frame", "track_id", "x1", "y1", "x2", "y2"])
+
+
+def run_online(tracker: RinkTracker, dets: list[Detections], feats: list[np.ndarray],
+               H: np.ndarray) -> pd.DataFrame:
+    rows = []
+    for f, d in enumerate(dets):
+        Hf = H[f] if np.isfinite(H[f]).all() else None
+        ids = tracker.update(d, feats[f], Hf)
+        for k in np.flatnonzero(ids >= 0):
+            rows.append((f, int(ids[k]), *d.xyxy[k]))
+    return pd.DataFrame(rows, columns=["frame", "track_id", "x1", "y1", "x2", "y2"])
+
+
+def clip_inputs_simulated(seed: int, frames: int, camera: str, noise: str, per_team: int
+                          ) -> tuple[pd.DataFrame, list[Detections], list[np.ndarray], np.ndarray, float]:
+    g = simulate_game(seed, frames, camera=camera, n_per_team=per_team)
+    dets, _, feats = detections_from_truth(g, NOISE[noise], seed=seed)
+    return g.objects, dets, feats, g.H, g.fps
+
+
+def evaluate_clip(truth: pd.DataFrame, dets: list[Detections], feats: list[np.ndarray], H: np.ndarray,
+                  fps: float, which: list[str]) -> dict[str, dict[str, float]]:
+    res: dict[str, dict[str, float]] = {}
+    for name in which:
+        if name in ("sort", "bytetrack"):
+            lib = _library_tracker(name, fps)
+            if lib is None:
+                continue
+            res[name] = evaluate_tracks(truth, run_library(lib, dets))
+        elif name == "strongsort_app":
+            res[name] = evaluate_tracks(truth, run_online(RinkTracker(fps, PRESETS["strongsort_appearance"]), dets, feats, H))
+        elif name == "iou_pixel":
+            res[name] = evaluate_tracks(truth, run_online(RinkTracker(fps, PRESETS["iou_strongsort_pixel"]), dets, feats, H))
+        elif name == "ours_online":
+            res[name] = evaluate_tracks(truth, run_online(RinkTracker(fps, PRESETS["ours"]), dets, feats, H))
+        elif name == "ours":
+            df = track_game(dets, feats, H, fps)
+            res["ours"] = evaluate_tracks(truth, df)
+            res["ours_player"] = evaluate_tracks(truth, df, id_col="player_id")
+    return res
+
+
+def summarise(per_clip: list[dict[str, dict[str, float]]]) -> pd.DataFrame:
+    names = list(dict.fromkeys(k for c in per_clip for k in c))
+    rows = []
+    for n in names:
+        ms = [c[n] for c in per_clip if n in c]
+        rows.append({
+            "tracker": n, "clips": len(ms),
+            "MOTA": np.mean([m["mota"] for m in ms]), "IDF1": np.mean([m["idf1"] for m in ms]),
+            "HOTA": np.mean([m["hota"] for m in ms]), "AssA": np.mean([m["assa"] for m in ms]),
+            "IDsw": int(sum(m["id_switches"] for m in ms)),
+            "ids/person": np.mean([m["ids_per_object"] for m in ms]),
+            "one-id share": np.mean([m["objects_in_one_id"] for m in ms]),
+        })
+    return pd.DataFrame(rows)
+
+
+def speed(frames: int, per_team: int, repeats: int = 3) -> pd.DataFrame:
+    """Tracker-alone frames/s on one core (features and H precomputed), side by side."""
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:
+        pass
+    g = simulate_game(999, frames, n_per_team=per_team)
+    dets, _, feats = detections_from_truth(g, NOISE["noisy"], seed=999)
+    people = np.mean([len(d) for d in dets])
+    entries: dict[str, Callable[[], Any]] = {
+        "ours_online": lambda: run_online(RinkTracker(g.fps), dets, feats, g.H),
+        "iou_pixel": lambda: run_online(RinkTracker(g.fps, PRESETS["iou_strongsort_pixel"]), dets, feats, g.H),
+        "ours (track_game, offline steps incl.)": lambda: track_game(dets, feats, g.H, g.fps),
+    }
+    for lib in ("sort", "bytetrack"):
+        if _library_tracker(lib, g.fps) is not None:
+            entries[lib] = (lambda lib=lib: run_library(_library_tracker(lib, g.fps), dets))
+    rows = []
+    for name, fn in entries.items():
+        best = min(_timed(fn) for _ in range(repeats))
+        rows.append({"tracker": name, "frames/s": frames / best, "boxes/frame": people})
+    out = pd.DataFrame(rows)
+    out["ratio to ours_online"] = out["frames/s"] / float(out.loc[out["tracker"] == "ours_online", "frames/s"].iloc[0])
+    return out
+
+
+def _timed(fn: Callable[[], Any]) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", default="10-17", help="held-out seeds (tuning used 0-3)")
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--cameras", default="panning,fixed")
+    ap.add_argument("--noise", default="clean,noisy,hard")
+    ap.add_argument("--per-team", type=int, default=5, help="skaters per team (plus a goalie; 2 referees)")
+    ap.add_argument("--trackers", default="sort,bytetrack,strongsort_app,iou_pixel,ours_online,ours")
+    ap.add_argument("--clips", type=Path, help="folder of oracle clips (<id>.truth/ + <id>.mp4)")
+    ap.add_argument("--speed-only", action="store_true")
+    ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--json", type=Path, help="write all per-clip metrics here")
+    args = ap.parse_args(argv)
+    pd.set_option("display.width", 200)
+    report: dict[str, Any] = {}
+    which = args.trackers.split(",")
+    if not args.speed_only:
+        groups: dict[str, list[dict[str, dict[str, float]]]] = {}
+        if args.clips:
+            from benchmarks.tracking_oracle import oracle_clips  # type: ignore[import-not-found]
+
+            for key, inputs in oracle_clips(args.clips):
+                groups.setdefault(key, []).append(evaluate_clip(*inputs, which))
+        else:
+            for noise in args.noise.split(","):
+                for camera in args.cameras.split(","):
+                    key = f"{camera}/{noise}"
+                    for seed in _seeds(args.seeds):
+                        inputs = clip_inputs_simulated(seed, args.frames, camera, noise, args.per_team)
+                        groups.setdefault(key, []).append(evaluate_clip(*inputs, which))
+        for key, per_clip in groups.items():
+            table = summarise(per_clip)
+            print(f"\n### {key} ({len(per_clip)} clips × {args.frames} frames)\n")
+            print(table.to_markdown(index=False, floatfmt=".3f") if _has_tabulate() else table.to_string(index=False))
+            report[key] = per_clip
+    if not args.no_speed:
+        sp = speed(args.frames, per_team=7)
+        print("\n### speed, tracker alone, one thread\n")
+        print(sp.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else sp.to_string(index=False))
+        report["speed"] = sp.to_dict(orient="records")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1, default=float))
+    return 0
+
+
+def _has_tabulate() -> bool:
+    try:
+        import tabulate  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,463 @@
+"""The per-game pipeline as plain functions over files (no Prefect import, testable directly).
+
+The Prefect tasks in :mod:`flows.game` are one-line wrappers around these. Each function takes
+paths and small values and writes its result to a file in the content-addressed cache
+(:class:`flows.store.ChunkCache`), returning the path — never arrays — so results travel between
+tasks, threads, processes and Dask workers as file names.
+
+Stages come from the stage packages in ``tasks/`` (CONTRACTS.md). They land independently;
+:func:`stage_availability` reports which ones can be imported right now, and a missing one is
+simply absent from the run (its outputs are not written), never replaced by a stand-in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import os
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from flows.store import ChunkCache, atomic_path
+from tasks.config import PipelineConfig
+from tasks.errors import RinkflowError
+from tasks.video import FrameRange, read_frames
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+#: stage → candidate ("module", "attribute") of the real function / factory it needs, in order
+STAGE_FUNCTIONS: dict[str, tuple[tuple[str, str], ...]] = {
+    "person_detection": (("tasks.detection.base", "get_detector"),),
+    "landmark_detection": (("tasks.detection.base", "get_landmark_detector"),),
+    "measure_frame": (("tasks.homography", "measure_frame"), ("tasks.homography.measure", "measure_frame")),
+    "interframe": (("tasks.homography", "interframe"), ("tasks.homography.interframe", "interframe")),
+    "appearance_features": (("tasks.tracking", "appearance_features"),),
+    "stabilize": (("tasks.homography", "stabilize"), ("tasks.homography.stabilize", "stabilize")),
+    "track_game": (("tasks.tracking", "track_game"),),
+    "estimate_velocities": (("tasks.velocity", "estimate_velocities"),),
+    "find_impacts": (("tasks.impacts", "find_impacts"),),
+    "write_tables": (("tasks.io.parquet", "write_game_tables"),),
+    "write_mcap": (("tasks.io.mcap", "write_game_trace"),),
+    "refresh_warehouse": (("tasks.warehouse", "refresh_warehouse"),),
+}
+
+
+class InjectedFailure(RinkflowError):
+    """Raised on purpose by the ``RINKFLOW_FAIL_AT`` test hook (crash/resume tests)."""
+
+
+def fail_point(name: str) -> None:
+    """Raise :class:`InjectedFailure` when ``name`` is listed in ``$RINKFLOW_FAIL_AT``
+    (comma-separated, e.g. ``chunk:g1:2,write:g2``): lets tests crash a run at a chosen place."""
+    wanted = {s.strip() for s in os.environ.get("RINKFLOW_FAIL_AT", "").split(",") if s.strip()}
+    if name in wanted:
+        raise InjectedFailure(f"injected failure at {name} (RINKFLOW_FAIL_AT)")
+
+
+def resolve_stage(stage: str) -> Callable[..., Any] | None:
+    """The real function of ``stage``, or None when its module or attribute is not there yet."""
+    for module_name, attr in STAGE_FUNCTIONS[stage]:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name and (module_name == exc.name or module_name.startswith(exc.name + ".")):
+                continue
+            raise
+        fn = getattr(module, attr, None)
+        if callable(fn):
+            return fn
+    return None
+
+
+def stage_availability() -> dict[str, str]:
+    """stage → "ok" or the reason it is absent (the missing ``module:attribute``)."""
+    out = {}
+    for stage, candidates in STAGE_FUNCTIONS.items():
+        out[stage] = "ok" if resolve_stage(stage) is not None else "missing " + " / ".join(
+            f"{m}:{a}" for m, a in candidates
+        )
+    return out
+
+
+def model_digest() -> str:
+    """SHA-256 (16 hex) over the model manifests in ``models/`` (each lists its weights' sha256)."""
+    h = hashlib.sha256()
+    models = REPO_ROOT / "models"
+    for p in sorted(models.glob("*.json")) if models.is_dir() else []:
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+# --- detectors: loaded once per process, shared by the chunk tasks -------------------------
+
+_DETECTORS: dict[tuple[str, str, str], Any] = {}
+_DETECTORS_LOCK = threading.Lock()
+
+
+def _detector(kind: str, name: str, options: Mapping[str, Any], start_frame: int) -> Any:
+    """A detector instance. Stateless backends are built once per process and shared; a
+    stateful one (it has ``reset(frame)``, e.g. ``truth_replay``, which counts frames) is built
+    for each chunk and positioned at the chunk's first frame."""
+    key = (kind, name, json.dumps(dict(options), sort_keys=True, default=str))
+    factory = resolve_stage(kind)
+    if factory is None:
+        raise RinkflowError(f"stage {kind} is not available ({STAGE_FUNCTIONS[kind]})")
+    with _DETECTORS_LOCK:
+        shared = _DETECTORS.get(key)
+    if shared is not None:
+        return shared
+    det = factory(name, **dict(options))
+    if hasattr(det, "reset"):
+        det.reset(start_frame)
+        return det
+    with _DETECTORS_LOCK:
+        return _DETECTORS.setdefault(key, det)
+
+
+# --- chunk results --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ChunkJob:
+    """What one ``analyze_chunk`` needs: small values only (the video is opened by path)."""
+
+    game_id: str
+    video: str
+    fingerprint: str
+    start: int
+    stop: int
+    index: int
+    width: int
+    height: int
+    rink: str = "nhl"
+    truth_dir: str | None = None
+
+    @property
+    def frames(self) -> FrameRange:
+        return FrameRange(self.start, self.stop)
+
+
+def chunk_key(cache: ChunkCache, job: ChunkJob, config: PipelineConfig) -> str:
+    return cache.key(
+        stage="chunk",
+        fingerprint=job.fingerprint,
+        start=job.start,
+        stop=job.stop,
+        config=config.stage_digest("chunk"),
+        models=model_digest(),
+        stages=sorted(s for s in ("person_detection", "landmark_detection", "measure_frame",
+                                  "interframe", "appearance_features") if resolve_stage(s)),
+    )
+
+
+def _concat(parts: Sequence[npt.NDArray[Any]], shape_tail: tuple[int, ...], dtype: Any) -> npt.NDArray[Any]:
+    return np.concatenate(parts).astype(dtype) if parts else np.zeros((0, *shape_tail), dtype)
+
+
+def _rink_for(job: ChunkJob) -> Any:
+    from tasks.rink import load_rink
+
+    return load_rink(job.rink)
+
+
+def _gray(img: npt.NDArray[np.uint8], scale: float) -> npt.NDArray[np.uint8]:
+    import cv2
+
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if scale != 1.0:
+        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return np.asarray(gray, dtype=np.uint8)
+
+
+def _person_mask(shape_hw: tuple[int, int], xyxy: npt.NDArray[np.float32], scale: float) -> npt.NDArray[np.uint8]:
+    """(h, w) uint8 mask, 255 on the static scene, 0 inside person boxes (for registration)."""
+    h, w = shape_hw
+    mask = np.full((h, w), 255, np.uint8)
+    for x1, y1, x2, y2 in np.asarray(xyxy, dtype=np.float64) * scale:
+        mask[max(0, int(y1)) : min(h, int(y2) + 1), max(0, int(x1)) : min(w, int(x2) + 1)] = 0
+    return mask
+
+
+def analyze_chunk(job: ChunkJob, config: PipelineConfig, cache: ChunkCache) -> Path:
+    """Decode one frame range and run every per-frame stage that exists; save an ``.npz``.
+
+    Arrays in the file (F = frames in the chunk, N = detections, L = landmarks, K = inliers):
+    ``frame`` (F,) int64; ``det_frame`` (N,), ``det_xyxy`` (N, 4), ``det_score`` (N,),
+    ``det_class_id`` (N,), ``class_names`` (C,); ``feat`` (N, D) float32;
+    ``lm_frame`` (L,), ``lm_uv`` (L, 2), ``lm_score`` (L,), ``lm_group`` (L,), ``lm_name`` (L,);
+    ``hm_H`` (F, 3, 3) NaN where none, ``hm_n_landmarks`` / ``hm_n_inliers`` (F,),
+    ``hm_rmse_m`` (F,), ``hm_reason`` (F,), ``hm_in_frame`` (K,), ``hm_uv`` / ``hm_xy`` (K, 2),
+    ``hm_names`` (K,); ``inter_H`` (F, 3, 3): image of frame i−1 → frame i, NaN where none
+    (the chunk decodes one frame before ``start`` so its first entry is defined);
+    ``stages`` the per-frame stages that ran. Returns the cached path (existing → no work).
+    """
+    out = cache.path("chunk", chunk_key(cache, job, config))
+    if out.is_file():
+        return out
+    cfg = config.chunk
+    have = {s: resolve_stage(s) for s in ("person_detection", "landmark_detection", "measure_frame",
+                                           "interframe", "appearance_features")}
+    if cfg.detector is None:
+        have["person_detection"] = None
+    if cfg.landmark_detector is None:
+        have["landmark_detection"] = None
+    if have["person_detection"] is None:
+        have["appearance_features"] = None
+    if have["landmark_detection"] is None:
+        have["measure_frame"] = None
+    person = _detector("person_detection", cfg.detector, _detector_options(cfg.detector_options, job),
+                       job.start) if have["person_detection"] and cfg.detector else None
+    landmark = _detector("landmark_detection", cfg.landmark_detector,
+                         _detector_options(cfg.landmark_options, job), job.start) \
+        if have["landmark_detection"] and cfg.landmark_detector else None
+    joint = (person is not None and landmark is not None and hasattr(person, "detect_all")
+             and cfg.detector == cfg.landmark_detector and dict(cfg.detector_options) == dict(cfg.landmark_options))
+    measure, interframe, features_fn = have["measure_frame"], have["interframe"], have["appearance_features"]
+    rink = _rink_for(job) if measure is not None else None
+
+    first = max(0, job.start - 1)
+    F = job.stop - job.start
+    frames_idx = np.arange(job.start, job.stop, dtype=np.int64)
+    det_parts: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "xyxy", "score", "cid", "feat")}
+    lm_parts: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "score", "group", "name")}
+    hm_H = np.full((F, 3, 3), np.nan)
+    hm_nl = np.zeros(F, np.int32)
+    hm_ni = np.zeros(F, np.int32)
+    hm_rmse = np.full(F, np.nan)
+    hm_reason = np.full(F, "", dtype=object)
+    hm_inl: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "xy", "names")}
+    inter_H = np.full((F, 3, 3), np.nan)
+    class_names: tuple[str, ...] = ()
+    prev_gray: npt.NDArray[np.uint8] | None = None
+    prev_H: npt.NDArray[np.float64] | None = None
+    scale = cfg.registration_scale
+    batch: list[tuple[int, npt.NDArray[np.uint8]]] = []
+
+    def flush() -> None:
+        nonlocal prev_gray, prev_H, class_names
+        if not batch:
+            return
+        imgs = [img for _, img in batch]
+        if joint and person is not None:  # one forward pass gives both (RinkNet)
+            dets, lms = person.detect_all(imgs)
+        else:
+            dets = person.detect(imgs) if person is not None else None
+            lms = landmark.detect(imgs) if landmark is not None else None
+        for k, (idx, img) in enumerate(batch):
+            d = dets[k] if dets is not None else None
+            i = idx - job.start
+            fail_point(f"frame:{job.game_id}:{idx}")
+            if d is not None:
+                class_names = d.class_names
+                det_parts["frame"].append(np.full(len(d), idx, np.int64))
+                det_parts["xyxy"].append(d.xyxy)
+                det_parts["score"].append(d.score)
+                det_parts["cid"].append(d.class_id)
+                if features_fn is not None:
+                    det_parts["feat"].append(np.asarray(features_fn(img, d), dtype=np.float32).reshape(len(d), -1))
+            if lms is not None:
+                lm = lms[k]
+                lm_parts["frame"].append(np.full(len(lm), idx, np.int64))
+                lm_parts["uv"].append(lm.uv)
+                lm_parts["score"].append(lm.score)
+                lm_parts["group"].append(lm.group.astype(object))
+                lm_parts["name"].append(lm.name.astype(object))
+                if measure is not None:
+                    fh = measure(lm, rink, prev_H, image_wh=(job.width, job.height))
+                    hm_nl[i], hm_ni[i] = fh.n_landmarks, fh.n_inliers
+                    hm_rmse[i], hm_reason[i] = fh.reproj_rmse_m, fh.reason
+                    if fh.H is not None:
+                        hm_H[i] = fh.H
+                        prev_H = fh.H
+                    hm_inl["frame"].append(np.full(len(fh.uv_px), idx, np.int64))
+                    hm_inl["uv"].append(fh.uv_px)
+                    hm_inl["xy"].append(fh.xy_m)
+                    hm_inl["names"].append(np.asarray(fh.names, dtype=object).reshape(-1))
+            if interframe is not None:
+                gray = _gray(img, scale)
+                if prev_gray is not None:
+                    mask = _person_mask(gray.shape[:2], d.xyxy, scale) if d is not None else None
+                    M = interframe(prev_gray, gray, mask)
+                    if M is not None:
+                        S = np.diag([scale, scale, 1.0])
+                        inter_H[idx - job.start] = np.linalg.inv(S) @ np.asarray(M, float) @ S
+                prev_gray = gray
+        batch.clear()
+
+    for idx, img in read_frames(job.video, FrameRange(first, job.stop)):
+        if idx < job.start:  # the frame before the chunk: only its image for registration
+            if interframe is not None:
+                prev_gray = _gray(img, scale)
+            continue
+        batch.append((idx, img))
+        if len(batch) >= 8:
+            flush()
+    flush()
+
+    arrays: dict[str, npt.NDArray[Any]] = {
+        "frame": frames_idx,
+        "det_frame": _concat(det_parts["frame"], (), np.int64),
+        "det_xyxy": _concat(det_parts["xyxy"], (4,), np.float32),
+        "det_score": _concat(det_parts["score"], (), np.float32),
+        "det_class_id": _concat(det_parts["cid"], (), np.int32),
+        "class_names": np.asarray(class_names, dtype=str),
+        "feat": np.concatenate(det_parts["feat"]).astype(np.float32) if det_parts["feat"] else np.zeros((0, 0), np.float32),
+        "lm_frame": _concat(lm_parts["frame"], (), np.int64),
+        "lm_uv": _concat(lm_parts["uv"], (2,), np.float32),
+        "lm_score": _concat(lm_parts["score"], (), np.float32),
+        "lm_group": _concat(lm_parts["group"], (), object).astype(str),
+        "lm_name": _concat(lm_parts["name"], (), object).astype(str),
+        "hm_H": hm_H,
+        "hm_n_landmarks": hm_nl,
+        "hm_n_inliers": hm_ni,
+        "hm_rmse_m": hm_rmse,
+        "hm_reason": hm_reason.astype(str),
+        "hm_in_frame": _concat(hm_inl["frame"], (), np.int64),
+        "hm_uv": _concat(hm_inl["uv"], (2,), np.float64),
+        "hm_xy": _concat(hm_inl["xy"], (2,), np.float64),
+        "hm_names": _concat(hm_inl["names"], (), object).astype(str),
+        "inter_H": inter_H,
+        "stages": np.asarray(sorted(s for s, fn in have.items() if fn is not None), dtype=str),
+    }
+    fail_point(f"chunk:{job.game_id}:{job.index}")
+    with atomic_path(out) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)  # type: ignore[arg-type]
+    return out
+
+
+def _detector_options(options: Mapping[str, Any], job: ChunkJob) -> dict[str, Any]:
+    """Detector options; ``"{truth_dir}"`` in a value is replaced by the game's truth folder
+    (how the ``truth_replay`` test detector finds the clip's ground truth)."""
+    out: dict[str, Any] = {}
+    for k, v in options.items():
+        if isinstance(v, str) and "{truth_dir}" in v:
+            if job.truth_dir is None:
+                raise RinkflowError(f"game {job.game_id}: detector option {k}={v!r} needs a truth folder")
+            v = v.replace("{truth_dir}", job.truth_dir)
+        out[k] = v
+    return out
+
+
+def load_chunks(paths: Sequence[str | Path]) -> dict[str, npt.NDArray[Any]]:
+    """Concatenate chunk files (in frame order) into one game's arrays (same keys as a chunk)."""
+    parts = [dict(np.load(p, allow_pickle=False)) for p in paths]
+    parts.sort(key=lambda d: int(d["frame"][0]))
+    keys = [k for k in parts[0] if k not in ("class_names", "stages")]
+    out = {k: np.concatenate([d[k] for d in parts]) for k in keys if parts[0][k].ndim and k != "feat"}
+    feats = [d["feat"] for d in parts if d["feat"].size]
+    out["feat"] = np.concatenate(feats) if feats else np.zeros((0, 0), np.float32)
+    names = [tuple(d["class_names"].tolist()) for d in parts if len(d["class_names"])]
+    out["class_names"] = np.asarray(names[0] if names else (), dtype=str)
+    out["stages"] = parts[0]["stages"]
+    frames = out["frame"]
+    if len(frames) and not np.array_equal(frames, np.arange(frames[0], frames[0] + len(frames))):
+        raise RinkflowError("chunk files do not tile the video: frame indices have gaps or overlaps")
+    return out
+
+
+# --- game-level assembly (chunk arrays → stage inputs → tables) -----------------------------
+
+
+def measured_from_chunks(arrays: Mapping[str, npt.NDArray[Any]]) -> list[Any]:
+    """(F,) ``FrameHomography`` per frame, rebuilt from the chunk arrays."""
+    from tasks.homography.types import FrameHomography
+
+    F = len(arrays["frame"])
+    first = int(arrays["frame"][0]) if F else 0
+    in_frame = arrays["hm_in_frame"] - first
+    order = np.argsort(in_frame, kind="stable")
+    bounds = np.searchsorted(in_frame[order], np.arange(F + 1))
+    out = []
+    for i in range(F):
+        sel = order[bounds[i] : bounds[i + 1]]
+        H = arrays["hm_H"][i]
+        has_h = bool(np.isfinite(H).all())
+        out.append(
+            FrameHomography(
+                H=H if has_h else None,
+                n_landmarks=int(arrays["hm_n_landmarks"][i]),
+                n_inliers=int(arrays["hm_n_inliers"][i]) if has_h else 0,
+                reproj_rmse_m=float(arrays["hm_rmse_m"][i]),
+                uv_px=arrays["hm_uv"][sel] if has_h else np.zeros((0, 2)),
+                xy_m=arrays["hm_xy"][sel] if has_h else np.zeros((0, 2)),
+                names=tuple(arrays["hm_names"][sel].tolist()) if has_h else (),
+                reason=str(arrays["hm_reason"][i]),
+            )
+        )
+    return out
+
+
+def interframe_from_chunks(arrays: Mapping[str, npt.NDArray[Any]]) -> list[npt.NDArray[np.float64] | None]:
+    """(F,) image of frame i−1 → frame i (3×3), None where registration failed (and frame 0)."""
+    return [M if np.isfinite(M).all() else None for M in arrays["inter_H"]]
+
+
+def _split_by_frame(frame_of_row: npt.NDArray[np.int64], frames: npt.NDArray[np.int64]) -> list[npt.NDArray[np.intp]]:
+    order = np.argsort(frame_of_row, kind="stable")
+    bounds = np.searchsorted(frame_of_row[order], np.concatenate([frames, [frames[-1] + 1]]) if len(frames) else [0])
+    return [order[bounds[i] : bounds[i + 1]] for i in range(len(frames))]
+
+
+def detections_from_chunks(arrays: Mapping[str, npt.NDArray[Any]]) -> tuple[list[Any], list[npt.NDArray[np.float32]]]:
+    """Per frame: ``Detections`` and its (N, D) appearance features (D = 0 without features)."""
+    from tasks.detection.types import PERSON_CLASSES, Detections
+
+    names = tuple(arrays["class_names"].tolist()) or PERSON_CLASSES
+    feat = arrays["feat"]
+    rows = _split_by_frame(arrays["det_frame"], arrays["frame"])
+    dets, feats = [], []
+    for sel in rows:
+        dets.append(Detections(arrays["det_xyxy"][sel], arrays["det_score"][sel], arrays["det_class_id"][sel], names))
+        feats.append(feat[sel] if feat.size else np.zeros((len(sel), 0), np.float32))
+    return dets, feats
+
+
+def detections_table(arrays: Mapping[str, npt.NDArray[Any]]) -> Any:
+    """The ``detections`` table rows (contract column names) from the chunk arrays."""
+    import pandas as pd
+
+    from tasks.detection.types import CLASS_ROLE_TEAM, PERSON_CLASSES
+
+    names = np.asarray(tuple(arrays["class_names"].tolist()) or PERSON_CLASSES, dtype=object)
+    frame = arrays["det_frame"]
+    order = np.lexsort((np.arange(len(frame)), frame))
+    frame = frame[order]
+    # index of each box within its frame
+    first_of_frame = np.searchsorted(frame, frame, side="left")
+    det_id = np.arange(len(frame)) - first_of_frame
+    xyxy = arrays["det_xyxy"][order]
+    cls = names[arrays["det_class_id"][order]] if len(frame) else np.zeros(0, dtype=object)
+    return pd.DataFrame(
+        {
+            "frame": frame.astype(np.int32),
+            "detection_id": det_id.astype(np.int32),
+            "x1": xyxy[:, 0], "y1": xyxy[:, 1], "x2": xyxy[:, 2], "y2": xyxy[:, 3],
+            "score": arrays["det_score"][order],
+            "class_name": cls.astype(str),
+            "role": [CLASS_ROLE_TEAM.get(c, (None, None))[0] for c in cls],
+            "team": [CLASS_ROLE_TEAM.get(c, (None, None))[1] for c in cls],
+        }
+    )
+
+
+def frames_table(series: Any, frames: npt.NDArray[np.int64]) -> Any:
+    """The ``frames`` table rows from a ``HomographySeries``."""
+    import pandas as pd
+
+    H = np.asarray(series.H, dtype=np.float64).reshape(-1, 9)
+    cols: dict[str, Any] = {"frame": frames.astype(np.int32)}
+    for k in range(9):
+        cols[f"h{k // 3}{k % 3}"] = H[:, k]
+    cols.update(
+        n_landmarks=series.n_landmarks, n_inliers=series.n_inliers,
+        reproj_rmse_m=series.reproj_rmse_m, status=series.status.astype(str),
+    )
+    return pd.DataFrame(cols)

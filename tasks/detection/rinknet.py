@@ -1,0 +1,311 @@
+"""rinkflow's default detector: RinkNet weights shipped in ``models/``, run by onnxruntime.
+
+``models/rinknet.json`` is the manifest: architecture config, the sha256 of every weight file
+(verified on load; a mismatch or unreadable file raises :class:`ModelError`), the training
+command and figures. Two files hold the same weights: ``rinknet.safetensors`` (torch, for
+training and the ``rinknet_torch`` backend) and ``rinknet.onnx`` (the default, onnxruntime).
+
+One forward pass serves both detectors: :meth:`RinkNetDetector.detect_all` returns persons and
+landmarks together; ``detect`` / :class:`RinkNetLandmarkDetector` expose each half as the
+:class:`~tasks.detection.base.Detector` protocols want, sharing one loaded model.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from tasks.detection.base import Frame, validate_frames
+from tasks.detection.postprocess import PostprocessConfig, postprocess
+from tasks.detection.types import PERSON_CLASSES, Detections, LandmarkDetections
+from tasks.errors import InvalidArgumentError, ModelError
+from tasks.rink import LANDMARK_GROUPS
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+MANIFEST_NAME = "rinknet.json"
+WEIGHTS_NAME = "rinknet.safetensors"
+ONNX_NAME = "rinknet.onnx"
+STRIDE = 4
+BACKENDS = ("onnxruntime", "torch", "cv2")
+
+RawOutputs = tuple[npt.NDArray[np.float32], ...]
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_manifest(model_dir: str | Path | None = None) -> dict[str, Any]:
+    """Read ``rinknet.json`` from ``model_dir`` (default: the repository's ``models/``)."""
+    d = Path(model_dir) if model_dir is not None else MODELS_DIR
+    path = d / MANIFEST_NAME
+    if not path.is_file():
+        raise ModelError(f"model manifest {path} not found (expected {MANIFEST_NAME} in {d})")
+    try:
+        manifest: dict[str, Any] = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"model manifest {path}: invalid JSON ({exc})") from exc
+    for key in ("config", "sha256"):
+        if key not in manifest:
+            raise ModelError(f"model manifest {path}: missing key {key!r}; found {sorted(manifest)}")
+    return manifest
+
+
+def verified_path(model_dir: str | Path | None, name: str) -> Path:
+    """Path of weight file ``name`` after checking its sha256 against the manifest."""
+    d = Path(model_dir) if model_dir is not None else MODELS_DIR
+    manifest = load_manifest(d)
+    expected = manifest["sha256"].get(name)
+    path = d / name
+    if expected is None:
+        raise ModelError(f"model manifest in {d} lists no checksum for {name}; lists {sorted(manifest['sha256'])}")
+    if not path.is_file():
+        raise ModelError(f"model file {path} not found")
+    actual = sha256_file(path)
+    if actual != expected:
+        raise ModelError(f"model file {path}: sha256 {actual} does not match the manifest's {expected}")
+    return path
+
+
+def load_torch_model(model_dir: str | Path | None = None) -> Any:
+    """The RinkNet torch module (eval mode) from verified safetensors weights."""
+    from safetensors.torch import load_file
+
+    from tasks.detection.rinknet_model import RinkNet, RinkNetConfig
+
+    manifest = load_manifest(model_dir)
+    path = verified_path(model_dir, WEIGHTS_NAME)
+    net = RinkNet(RinkNetConfig.from_dict(manifest["config"]))
+    try:
+        state = load_file(str(path))
+        net.load_state_dict(state)
+    except Exception as exc:  # safetensors raises its own error types
+        raise ModelError(f"model file {path}: cannot load weights ({exc})") from exc
+    return net.eval()
+
+
+class _Runner(Protocol):
+    def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs: ...
+
+
+class _OrtRunner:
+    def __init__(self, onnx_path: Path, num_threads: int | None) -> None:
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        if num_threads:
+            so.intra_op_num_threads = num_threads
+            so.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+        except Exception as exc:
+            raise ModelError(f"model file {onnx_path}: onnxruntime cannot load it ({exc})") from exc
+        self.input_name = self.session.get_inputs()[0].name
+
+    def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs:
+        outs = self.session.run(None, {self.input_name: batch})
+        return tuple(np.asarray(o, dtype=np.float32) for o in outs)
+
+
+class _CvDnnRunner:
+    def __init__(self, onnx_path: Path, num_threads: int | None) -> None:
+        if num_threads:
+            cv2.setNumThreads(num_threads)
+        try:
+            self.net = cv2.dnn.readNetFromONNX(str(onnx_path))
+        except cv2.error as exc:
+            raise ModelError(f"model file {onnx_path}: cv2.dnn cannot load it ({exc})") from exc
+        self.names = self.net.getUnconnectedOutLayersNames()
+
+    def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs:
+        self.net.setInput(np.ascontiguousarray(batch))
+        outs = self.net.forward(self.names)
+        return tuple(np.asarray(o, dtype=np.float32) for o in outs)
+
+
+class _TorchRunner:
+    def __init__(self, net: Any, num_threads: int | None) -> None:
+        import torch
+
+        from tasks.detection.rinknet_model import RinkNetExport
+
+        if num_threads:
+            torch.set_num_threads(num_threads)
+        self.torch = torch
+        self.graph = RinkNetExport(net).eval()
+
+    def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs:
+        with self.torch.inference_mode():
+            outs = self.graph(self.torch.from_numpy(np.ascontiguousarray(batch)))
+        return tuple(o.numpy().astype(np.float32) for o in outs)
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Score thresholds of the heads and the person post-processing."""
+
+    person_threshold: float = 0.3
+    landmark_threshold: float = 0.3
+    max_landmarks: int = 200
+    post: PostprocessConfig = field(default_factory=lambda: PostprocessConfig(score_threshold=0.0))
+
+    def __post_init__(self) -> None:
+        for name in ("person_threshold", "landmark_threshold"):
+            v = getattr(self, name)
+            if not 0.0 < v < 1.0:
+                raise InvalidArgumentError(name, v, "a number in (0, 1)")
+
+
+def decode_persons(
+    heat: npt.NDArray[np.float32], reg: npt.NDArray[np.float32], sx: float, sy: float, cfg: DecodeConfig
+) -> Detections:
+    """One frame: peak-masked heat (P, h, w), reg (4, h, w) → boxes in original pixels.
+
+    ``sx, sy``: network-input size / original size per axis.
+    """
+    c, iy, ix = np.nonzero(heat > cfg.person_threshold)
+    if len(c) == 0:
+        return Detections.empty()
+    score = heat[c, iy, ix]
+    lw, lh, dx, dy = reg[:, iy, ix]
+    w = np.exp(np.clip(lw, -4, 6)) * STRIDE
+    h = np.exp(np.clip(lh, -4, 6)) * STRIDE
+    cx = (ix + dx) * STRIDE
+    cy = (iy + dy) * STRIDE
+    xyxy = np.stack([(cx - w / 2) / sx, (cy - h / 2) / sy, (cx + w / 2) / sx, (cy + h / 2) / sy], axis=1)
+    return postprocess(Detections(xyxy, score, c.astype(np.int32), PERSON_CLASSES), cfg.post)
+
+
+def decode_landmarks(
+    heat: npt.NDArray[np.float32], reg: npt.NDArray[np.float32], sx: float, sy: float, cfg: DecodeConfig
+) -> LandmarkDetections:
+    """One frame: peak-masked heat (G, h, w), reg (2, h, w) → points in original pixel centres."""
+    g, iy, ix = np.nonzero(heat > cfg.landmark_threshold)
+    if len(g) == 0:
+        return LandmarkDetections.empty()
+    score = heat[g, iy, ix]
+    order = np.argsort(-score, kind="stable")[: cfg.max_landmarks]
+    g, iy, ix, score = g[order], iy[order], ix[order], score[order]
+    u = (ix + reg[0, iy, ix]) * STRIDE / sx - 0.5
+    v = (iy + reg[1, iy, ix]) * STRIDE / sy - 0.5
+    groups = np.asarray(LANDMARK_GROUPS)[g]
+    return LandmarkDetections(np.stack([u, v], axis=1), score, groups)
+
+
+_CACHE: dict[tuple[str, str, int | None], tuple[_Runner, dict[str, Any]]] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def _load_runner(model_dir: Path, backend: str, num_threads: int | None) -> tuple[_Runner, dict[str, Any]]:
+    key = (str(model_dir.resolve()), backend, num_threads)
+    with _CACHE_LOCK:
+        if key not in _CACHE:
+            manifest = load_manifest(model_dir)
+            runner: _Runner
+            if backend == "onnxruntime":
+                runner = _OrtRunner(verified_path(model_dir, ONNX_NAME), num_threads)
+            elif backend == "cv2":
+                runner = _CvDnnRunner(verified_path(model_dir, ONNX_NAME), num_threads)
+            else:
+                runner = _TorchRunner(load_torch_model(model_dir), num_threads)
+            _CACHE[key] = (runner, manifest)
+        return _CACHE[key]
+
+
+class RinkNetDetector:
+    """Default person + landmark detector.
+
+    Args:
+        model_dir: folder with ``rinknet.json`` and weights (default: the shipped ``models/``).
+        backend: ``onnxruntime`` (default, fastest here), ``torch`` (eager) or ``cv2`` (cv2.dnn).
+        num_threads: intra-op threads (None: the runtime's default).
+        batch_size: frames per forward pass.
+        decode: thresholds (see :class:`DecodeConfig`).
+        net: an in-memory torch RinkNet (used during training; skips the files).
+    """
+
+    def __init__(
+        self,
+        model_dir: str | Path | None = None,
+        backend: str = "onnxruntime",
+        num_threads: int | None = None,
+        batch_size: int = 4,
+        decode: DecodeConfig | None = None,
+        net: Any = None,
+    ) -> None:
+        if backend not in BACKENDS:
+            raise InvalidArgumentError("backend", backend, ", ".join(BACKENDS))
+        if batch_size < 1:
+            raise InvalidArgumentError("batch_size", batch_size, "an integer >= 1")
+        self.decode = decode or DecodeConfig()
+        self.batch_size = batch_size
+        self.runner: _Runner
+        if net is not None:
+            self.runner = _TorchRunner(net, num_threads)
+            cfg = net.config
+            self.input_wh = (cfg.input_w, cfg.input_h)
+        else:
+            d = Path(model_dir) if model_dir is not None else MODELS_DIR
+            self.runner, manifest = _load_runner(d, backend, num_threads)
+            self.input_wh = (int(manifest["config"]["input_w"]), int(manifest["config"]["input_h"]))
+
+    def preprocess(self, frames: Sequence[Frame]) -> tuple[npt.NDArray[np.uint8], list[tuple[float, float]]]:
+        """Resize to the network input: → (B, h_in, w_in, 3) uint8 and per-frame (sx, sy)."""
+        W, H = self.input_wh
+        out = np.empty((len(frames), H, W, 3), np.uint8)
+        scales = []
+        for i, f in enumerate(frames):
+            out[i] = cv2.resize(f, (W, H), interpolation=cv2.INTER_AREA) if f.shape[:2] != (H, W) else f
+            scales.append((W / f.shape[1], H / f.shape[0]))
+        return out, scales
+
+    def detect_all(self, frames: Sequence[Frame]) -> tuple[list[Detections], list[LandmarkDetections]]:
+        """Persons and landmarks of each frame from one forward pass per batch."""
+        frames = validate_frames(frames)
+        persons: list[Detections] = []
+        lms: list[LandmarkDetections] = []
+        for b0 in range(0, len(frames), self.batch_size):
+            batch, scales = self.preprocess(frames[b0 : b0 + self.batch_size])
+            ph, pr, lh, lr = self.runner(batch)
+            for j, (sx, sy) in enumerate(scales):
+                persons.append(decode_persons(ph[j], pr[j], sx, sy, self.decode))
+                lms.append(decode_landmarks(lh[j], lr[j], sx, sy, self.decode))
+        return persons, lms
+
+    def detect(self, frames: Sequence[Frame]) -> list[Detections]:
+        return self.detect_all(frames)[0]
+
+    def detect_landmarks(self, frames: Sequence[Frame]) -> list[LandmarkDetections]:
+        return self.detect_all(frames)[1]
+
+
+class RinkNetLandmarkDetector:
+    """The landmark half of :class:`RinkNetDetector` (same arguments; shares the loaded model)."""
+
+    def __init__(self, shared: RinkNetDetector | None = None, **kwargs: Any) -> None:
+        self.shared = shared or RinkNetDetector(**kwargs)
+
+    def detect(self, frames: Sequence[Frame]) -> list[LandmarkDetections]:
+        return self.shared.detect_landmarks(frames)
+
+
+def rinknet_torch_detector(**kwargs: Any) -> RinkNetDetector:
+    """RinkNet run by torch eager (for comparison; slower than onnxruntime here)."""
+    return RinkNetDetector(backend="torch", **kwargs)
+
+
+def rinknet_torch_landmark_detector(**kwargs: Any) -> RinkNetLandmarkDetector:
+    return RinkNetLandmarkDetector(backend="torch", **kwargs)

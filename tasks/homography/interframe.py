@@ -1,0 +1,138 @@
+"""Inter-frame registration on the static scene (runs inside the parallel chunk stage).
+
+The ice markings, boards, glass and crowd are static; between consecutive frames of a camera
+that pans, tilts and zooms about a fixed centre the image motion is a homography. Corners
+(``cv2.goodFeaturesToTrack``) are tracked with pyramidal Lucas–Kanade, checked forward and
+backward, and a RANSAC homography is fitted. Players are masked out by their boxes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from tasks.homography.geometry import spread_ratio
+from tasks.homography.types import LocalisationError
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class InterframeConfig:
+    """Tuning of :func:`interframe`.
+
+    Attributes:
+        max_width_px: frames wider than this are downscaled first (speed).
+        max_corners: corners tracked.
+        min_inliers: fewest RANSAC inliers for a registration (fewer: returns None).
+        min_inlier_share: fewest inliers as a share of tracked corners (a cut scores low).
+        fb_max_px: largest forward–backward tracking disagreement kept (downscaled px).
+        ransac_px: RANSAC threshold (downscaled px).
+        min_spread: smallest minor/major spread ratio of the inliers (0 = all on one line).
+    """
+
+    max_width_px: int = 640
+    max_corners: int = 300
+    min_inliers: int = 25
+    min_inlier_share: float = 0.5
+    fb_max_px: float = 0.7
+    ransac_px: float = 1.0
+    min_spread: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.max_width_px < 32 or self.max_corners < 8 or self.min_inliers < 4:
+            raise LocalisationError(f"InterframeConfig: need max_width_px>=32, max_corners>=8, min_inliers>=4; got {self}")
+        if not 0 < self.min_inlier_share <= 1 or self.fb_max_px <= 0 or self.ransac_px <= 0:
+            raise LocalisationError(f"InterframeConfig: need 0<min_inlier_share<=1, fb_max_px>0, ransac_px>0; got {self}")
+
+
+def static_mask(shape_hw: tuple[int, int], boxes_xyxy: npt.ArrayLike | None = None, pad_px: float = 6.0) -> npt.NDArray[np.uint8]:
+    """(H, W) uint8 mask, 255 on the static scene and 0 inside (padded) person boxes (N, 4)."""
+    h, w = shape_hw
+    mask = np.full((h, w), 255, dtype=np.uint8)
+    if boxes_xyxy is None:
+        return mask
+    boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    for x1, y1, x2, y2 in boxes:
+        a = int(max(0, np.floor(x1 - pad_px)))
+        b = int(max(0, np.floor(y1 - pad_px)))
+        c = int(min(w, np.ceil(x2 + pad_px)))
+        d = int(min(h, np.ceil(y2 + pad_px)))
+        if c > a and d > b:
+            mask[b:d, a:c] = 0
+    return mask
+
+
+def _prepare(gray: npt.NDArray[np.generic], name: str) -> npt.NDArray[np.uint8]:
+    g = np.asarray(gray)
+    if g.ndim == 3 and g.shape[2] == 3:
+        g = cv2.cvtColor(g.astype(np.uint8), cv2.COLOR_BGR2GRAY)
+    if g.ndim != 2:
+        raise LocalisationError(f"interframe: {name} must be a (H, W) grayscale or (H, W, 3) BGR image, got shape {g.shape}")
+    return np.ascontiguousarray(g.astype(np.uint8))
+
+
+def interframe(
+    prev_gray: npt.NDArray[np.generic],
+    gray: npt.NDArray[np.generic],
+    mask: npt.NDArray[np.generic] | None = None,
+    *,
+    config: InterframeConfig = InterframeConfig(),
+) -> FloatArray | None:
+    """Homography mapping image points of the previous frame to the current frame.
+
+    Args:
+        prev_gray, gray: (H, W) uint8 frames i−1 and i (BGR is converted).
+        mask: (H, W) of frame i−1, nonzero on the static scene (see :func:`static_mask`).
+    Returns:
+        (3, 3) float64 full-resolution homography, or None when the frames cannot be registered
+        (a camera cut, a featureless view such as an all-ice close-up, heavy blur).
+    """
+    a: Any = _prepare(prev_gray, "prev_gray")
+    b: Any = _prepare(gray, "gray")
+    if a.shape != b.shape:
+        raise LocalisationError(f"interframe: frames differ in size: {a.shape} vs {b.shape}")
+    h, w = a.shape
+    s = min(1.0, config.max_width_px / w)
+    if s < 1.0:
+        size = (round(w * s), round(h * s))
+        a = cv2.resize(a, size, interpolation=cv2.INTER_AREA)
+        b = cv2.resize(b, size, interpolation=cv2.INTER_AREA)
+    m: Any = None
+    if mask is not None:
+        mk = np.asarray(mask)
+        if mk.shape != (h, w):
+            raise LocalisationError(f"interframe: mask shape {mk.shape} differs from the frame {(h, w)}")
+        m = (mk > 0).astype(np.uint8) * 255
+        if s < 1.0:
+            m = cv2.resize(m, (a.shape[1], a.shape[0]), interpolation=cv2.INTER_NEAREST)
+    pts = cv2.goodFeaturesToTrack(a, config.max_corners, 0.01, 7, mask=m, blockSize=7)
+    if pts is None or len(pts) < config.min_inliers:
+        return None
+    lk: dict[str, Any] = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, **lk)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, **lk)
+    fb = np.linalg.norm((back - pts).reshape(-1, 2), axis=1)
+    good = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb < config.fb_max_px)
+    if good.sum() < config.min_inliers:
+        return None
+    p0, p1 = pts.reshape(-1, 2)[good], nxt.reshape(-1, 2)[good]
+    Hs, inl = cv2.findHomography(p0, p1, cv2.RANSAC, config.ransac_px, maxIters=2000, confidence=0.999)
+    if Hs is None or inl is None:
+        return None
+    inl_b = inl.reshape(-1).astype(bool)
+    n_in = int(inl_b.sum())
+    if n_in < config.min_inliers or n_in < config.min_inlier_share * len(pts):
+        return None
+    # the inliers must spread over the frame, or the fit extrapolates (features on one line)
+    if spread_ratio(p0[inl_b]) < config.min_spread:
+        return None
+    S = np.diag([s, s, 1.0])
+    H = np.linalg.inv(S) @ Hs @ S
+    if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-12:
+        return None
+    return np.asarray(H / H[2, 2], dtype=np.float64)

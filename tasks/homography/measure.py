@@ -1,0 +1,234 @@
+"""Per-frame homography from landmark detections (runs inside the parallel chunk stage).
+
+``measure_frame`` resolves identities (from the previous homography when given, else by a
+cold-start search under the camera prior), fits a robust homography (OpenCV RANSAC on
+rink→image so that the threshold is in pixels), refits on the inliers, and rejects degenerate
+or implausible results: too few inliers, collinear or clustered points, a camera that is not
+above the ice on the near side with a level horizon and a sensible focal length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from tasks.detection.types import LandmarkDetections
+from tasks.homography.geometry import (
+    apply_h,
+    apply_h_w,
+    decompose,
+    decompose_batch,
+    plausible_batch,
+    spread_ratio,
+)
+from tasks.homography.identity import IdentityConfig, assign_with_prior, catalogue, cold_start
+from tasks.homography.types import CameraPrior, FrameHomography, LocalisationError
+from tasks.rink import NHL, RinkTemplate
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    """Tuning of the per-frame fit (pixel values for a 1280-px-wide image, scaled with width).
+
+    Attributes:
+        ransac_px: MAGSAC inlier threshold (px).
+        min_inliers: fewest inliers accepted.
+        min_spread: smallest accepted ratio of the minor to the major spread of the inlier rink
+            points (0 = collinear).
+        min_extent_w: smallest accepted image extent of the inliers, as a share of the width.
+        max_rmse_m: largest accepted inlier reprojection RMS on the ice (m).
+        identity: identity-resolution settings.
+    """
+
+    ransac_px: float = 6.0
+    min_inliers: int = 4
+    min_spread: float = 0.08
+    min_extent_w: float = 0.06
+    max_rmse_m: float = 1.0
+    identity: IdentityConfig = field(default_factory=IdentityConfig)
+
+    def __post_init__(self) -> None:
+        if self.ransac_px <= 0 or self.min_inliers < 4 or not 0 <= self.min_spread < 1 or self.max_rmse_m <= 0:
+            raise LocalisationError(
+                f"MeasureConfig: need ransac_px > 0, min_inliers >= 4, 0 <= min_spread < 1, max_rmse_m > 0; got {self}"
+            )
+
+
+def _fit(
+    uv: FloatArray,
+    xy: FloatArray,
+    names: list[str],
+    n_landmarks: int,
+    rink: RinkTemplate,
+    image_wh: tuple[int, int] | None,
+    prior: CameraPrior,
+    config: MeasureConfig,
+) -> FrameHomography:
+    """Robust fit on resolved correspondences, with degeneracy and plausibility checks."""
+    k = len(uv)
+    if k < config.min_inliers:
+        return FrameHomography.none(n_landmarks, f"{k} resolved landmarks, need >= {config.min_inliers}")
+    scale = (image_wh[0] if image_wh else 1280) / 1280.0
+    thr = config.ransac_px * scale
+    src = xy.astype(np.float64).reshape(-1, 1, 2)
+    dst = uv.astype(np.float64).reshape(-1, 1, 2)
+    if k == 4:
+        Hr2i, _ = cv2.findHomography(src, dst, 0)
+        mask = np.ones(k, dtype=bool)
+    else:
+        # cv2.RANSAC, not USAC_*: in OpenCV 5.1 (this venv) USAC homography returns None
+        Hr2i, m = cv2.findHomography(src, dst, cv2.RANSAC, thr, maxIters=2000, confidence=0.999)
+        mask = m.reshape(-1).astype(bool) if m is not None else np.zeros(k, dtype=bool)
+        if Hr2i is not None and mask.sum() >= 4:
+            Hr2i, _ = cv2.findHomography(src[mask], dst[mask], 0)
+    if Hr2i is None or not np.isfinite(Hr2i).all():
+        return FrameHomography.none(n_landmarks, "homography fit failed (degenerate points)")
+    # residual check in pixels on the least-squares refit
+    proj = apply_h(Hr2i, xy)
+    err_px = np.linalg.norm(proj - uv, axis=1)
+    mask &= err_px <= 2 * thr
+    n_in = int(mask.sum())
+    if n_in < config.min_inliers:
+        return FrameHomography.none(n_landmarks, f"{n_in} inliers, need >= {config.min_inliers}")
+    uv_in, xy_in = uv[mask], xy[mask]
+    if spread_ratio(xy_in) < config.min_spread:
+        return FrameHomography.none(n_landmarks, f"inlier landmarks nearly collinear (spread {spread_ratio(xy_in):.3f})")
+    extent = float(np.ptp(uv_in, axis=0).max())
+    if image_wh is not None and extent < config.min_extent_w * image_wh[0]:
+        return FrameHomography.none(n_landmarks, f"inlier landmarks clustered within {extent:.0f} px")
+    try:
+        H = np.linalg.inv(Hr2i)
+    except np.linalg.LinAlgError:
+        return FrameHomography.none(n_landmarks, "singular homography")
+    H = H / H[2, 2]
+    # every inlier must lie in front of the camera (same side of the horizon)
+    _, w = apply_h_w(H, uv_in)
+    if not ((w > 0).all() or (w < 0).all()):
+        return FrameHomography.none(n_landmarks, "inliers straddle the horizon")
+    camera = None
+    if image_wh is not None:
+        params = decompose_batch(Hr2i[None], image_wh, xy_in.mean(axis=0)[None])
+        if not plausible_batch(params, rink, prior, image_wh[0])[0]:
+            desc = ", ".join(f"{k_}={float(v[0]):.2f}" for k_, v in params.items())
+            return FrameHomography.none(n_landmarks, f"implausible camera ({desc})")
+        camera = decompose(H, image_wh, xy_in.mean(axis=0))
+    back = apply_h(H, uv_in)
+    rmse = float(np.sqrt(np.mean(np.sum((back - xy_in) ** 2, axis=1))))
+    if not rmse <= config.max_rmse_m:
+        return FrameHomography.none(n_landmarks, f"reprojection RMS {rmse:.2f} m above {config.max_rmse_m} m")
+    names_in = [n for n, m_ in zip(names, mask, strict=True) if m_]
+    return FrameHomography(
+        H=H, n_landmarks=n_landmarks, n_inliers=n_in, reproj_rmse_m=rmse, uv_px=uv_in, xy_m=xy_in,
+        names=tuple(names_in), camera=camera,
+    )
+
+
+def _fit_assignment(
+    dets: LandmarkDetections, assignment: npt.NDArray[np.intp], rink: RinkTemplate,
+    image_wh: tuple[int, int] | None, prior: CameraPrior, config: MeasureConfig,
+) -> FrameHomography:
+    cat = catalogue(rink)
+    sel = np.flatnonzero(assignment >= 0)
+    uv = dets.uv[sel].astype(np.float64)
+    xy = cat.xy[assignment[sel]]
+    names = [cat.names[i] for i in assignment[sel]]
+    return _fit(uv, xy, names, len(dets), rink, image_wh, prior, config)
+
+
+def measure_frame(
+    landmarks: LandmarkDetections,
+    rink: RinkTemplate = NHL,
+    prev_H: npt.ArrayLike | None = None,
+    *,
+    image_wh: tuple[int, int] | None = None,
+    prior: CameraPrior = CameraPrior(),
+    config: MeasureConfig = MeasureConfig(),
+) -> FrameHomography:
+    """One frame's image→rink homography from its landmark detections.
+
+    Args:
+        landmarks: the frame's detections (grouped classes, names optional).
+        rink: the template.
+        prev_H: (3, 3) image→rink homography of a nearby frame (the previous measurement, or
+            one propagated by :func:`tasks.homography.interframe`), used to resolve identities;
+            None forces a cold start.
+        image_wh: full-resolution (width, height). Needed for the camera-plausibility checks
+            and for cold starts on group-only detections; without it only geometric checks run.
+    Returns:
+        A :class:`FrameHomography`; ``H`` is None (with ``reason``) when no trustworthy
+        estimate exists — fewer than 4 usable landmarks, ambiguous identities, degenerate
+        geometry or an implausible camera.
+    """
+    n = len(landmarks)
+    if image_wh is not None and (len(image_wh) != 2 or min(image_wh) <= 0):
+        raise LocalisationError(f"measure_frame: image_wh must be (width, height) > 0, got {image_wh}")
+    if n < config.min_inliers:
+        return FrameHomography.none(n, f"{n} landmarks detected, need >= {config.min_inliers}")
+    if not np.isfinite(landmarks.uv).all():
+        raise LocalisationError("measure_frame: landmark uv contains NaN/inf")
+    width = image_wh[0] if image_wh else 1280
+    reasons: list[str] = []
+    if prev_H is not None:
+        Hp = np.asarray(prev_H, dtype=np.float64)
+        if Hp.shape != (3, 3):
+            raise LocalisationError(f"measure_frame: prev_H must be 3×3, got shape {Hp.shape}")
+        if np.isfinite(Hp).all():
+            assignment = assign_with_prior(landmarks, rink, Hp, config.identity, width)
+            res = _fit_assignment(landmarks, assignment, rink, image_wh, prior, config)
+            if res.H is not None:
+                return _refine(landmarks, res, rink, image_wh, prior, config)
+            reasons.append(f"with prior: {res.reason}")
+    named = np.char.str_len(landmarks.name.astype(str)) > 0
+    if named.all():
+        cat = catalogue(rink)
+        assignment = np.array([cat.index.get(nm, -1) for nm in landmarks.name.tolist()], dtype=np.intp)
+        if (assignment < 0).any():
+            bad = [nm for nm in landmarks.name.tolist() if nm not in cat.index]
+            raise LocalisationError(f"measure_frame: unknown landmark name(s) {bad}")
+        res = _fit_assignment(landmarks, assignment, rink, image_wh, prior, config)
+        if res.H is not None:
+            return _refine(landmarks, res, rink, image_wh, prior, config)
+        reasons.append(f"named: {res.reason}")
+    if image_wh is None:
+        return FrameHomography.none(n, "; ".join([*reasons, "cold start needs image_wh"]))
+    cs = cold_start(landmarks, rink, image_wh, prior, config.identity)
+    if cs.H_i2r is None:
+        return FrameHomography.none(n, "; ".join([*reasons, cs.reason]))
+    res = _fit_assignment(landmarks, cs.assignment, rink, image_wh, prior, config)
+    if res.H is None:
+        return FrameHomography.none(n, "; ".join([*reasons, f"cold start: {res.reason}"]))
+    return _refine(landmarks, res, rink, image_wh, prior, config)
+
+
+def _refine(
+    dets: LandmarkDetections, res: FrameHomography, rink: RinkTemplate, image_wh: tuple[int, int] | None,
+    prior: CameraPrior, config: MeasureConfig,
+) -> FrameHomography:
+    """Re-resolve identities with the fitted homography (tight gate) and refit if it explains more."""
+    assert res.H is not None
+    width = image_wh[0] if image_wh else 1280
+    tight = IdentityConfig(gate_px=config.identity.score_px * 1.5, ambiguity_ratio=config.identity.ambiguity_ratio)
+    assignment = assign_with_prior(dets, rink, res.H, tight, width)
+    if int((assignment >= 0).sum()) <= res.n_inliers:
+        return res
+    res2 = _fit_assignment(dets, assignment, rink, image_wh, prior, config)
+    if res2.H is not None and res2.n_inliers >= res.n_inliers and (
+        res2.n_inliers > res.n_inliers or res2.reproj_rmse_m <= res.reproj_rmse_m
+    ):
+        return res2
+    return res
+
+
+def ground_error_m(H_est: npt.ArrayLike, H_true: npt.ArrayLike, uv: npt.ArrayLike) -> FloatArray:
+    """(N,) distance (m) on the ice between image points mapped through two homographies."""
+    a = apply_h(H_est, uv)
+    b = apply_h(H_true, uv)
+    d = np.linalg.norm(a - b, axis=1)
+    d[~np.isfinite(d)] = math.inf
+    return d

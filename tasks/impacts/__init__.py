@@ -1,0 +1,41 @@
+"""Impact stage: upstream events and contact candidates → closing velocity tables."""
+
+from tasks.impacts.core import (
+    IMPACT_COLUMNS,
+    PLAYER_IMPACT_COLUMNS,
+    ImpactConfig,
+    PreImpact,
+    boards_contact_candidates,
+    find_impacts,
+    player_contact_candidates,
+    pre_impact_velocity,
+)
+from tasks.impacts.events import (
+    CONTACT_TYPES,
+    DIRECTIONS,
+    EVENT_COLUMNS,
+    HEAD_LOCATIONS,
+    ImpactEventsError,
+    load_impact_events,
+    match_events,
+)
+from tasks.velocity.errors import UnmatchedEventError
+
+__all__ = [
+    "CONTACT_TYPES",
+    "DIRECTIONS",
+    "EVENT_COLUMNS",
+    "HEAD_LOCATIONS",
+    "IMPACT_COLUMNS",
+    "PLAYER_IMPACT_COLUMNS",
+    "ImpactConfig",
+    "ImpactEventsError",
+    "PreImpact",
+    "UnmatchedEventError",
+    "boards_contact_candidates",
+    "find_impacts",
+    "load_impact_events",
+    "match_events",
+    "player_contact_candidates",
+    "pre_impact_velocity",
+]

@@ -1,0 +1,436 @@
+"""Per-track velocity estimation: segmentation at gaps, estimator dispatch, uncertainty, and
+the DataFrame entry point of docs/CONTRACTS.md §5."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from tasks.errors import VelocityError
+from tasks.velocity.bands import bands_of
+from tasks.velocity.errors import NonFinitePositionError, TrackTooShortError
+from tasks.velocity.errors import VelocityArgumentError as InvalidArgumentError
+from tasks.velocity.estimators import (
+    VelocityConfig,
+    butter_method,
+    savgol_method,
+    window_method,
+)
+from tasks.velocity.kalman import rts_smooth
+from tasks.velocity.positions import (
+    foot_points,
+    homography_jacobian,
+    position_covariance,
+    project_points,
+)
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+TRACK_COLUMNS: tuple[str, ...] = ("frame", "track_id", "x_m", "y_m")
+VELOCITY_COLUMNS: tuple[str, ...] = (
+    "frame", "track_id", "x_m", "y_m", "vx_mps", "vy_mps", "speed_mps", "speed_ci95_mps",
+    "method", "window_frames", "band", "segment",
+)
+#: default position noise (m) when neither H nor covariances are given and the data are too
+#: short to estimate it
+DEFAULT_SIGMA_M = 0.1
+_Z95 = 1.959963984540054
+
+
+@dataclass(frozen=True)
+class TrackVelocity:
+    """One track's estimate.
+
+    Attributes:
+        frames: (T,) int frame indices (the input frames).
+        xy_m: (T, 2) smoothed positions (m); NaN outside any segment.
+        v_mps: (T, 2) velocity (m/s); NaN where the estimator has none.
+        v_cov: (T, 2, 2) velocity covariance (m²/s²).
+        segment: (T,) segment index (−1 where the frame belongs to no estimated segment).
+    """
+
+    frames: IntArray
+    xy_m: FloatArray
+    v_mps: FloatArray
+    v_cov: FloatArray
+    segment: IntArray
+
+    def __post_init__(self) -> None:
+        T = len(self.frames)
+        shapes = {
+            "xy_m": (self.xy_m.shape, (T, 2)),
+            "v_mps": (self.v_mps.shape, (T, 2)),
+            "v_cov": (self.v_cov.shape, (T, 2, 2)),
+            "segment": (self.segment.shape, (T,)),
+        }
+        for name, (got, want) in shapes.items():
+            if got != want:
+                raise VelocityError(f"TrackVelocity.{name}: expected shape {want}, got {got}")
+
+    @property
+    def speed_mps(self) -> FloatArray:
+        return speed_and_ci(self.v_mps, self.v_cov)[0]
+
+    @property
+    def speed_ci95_mps(self) -> FloatArray:
+        return speed_and_ci(self.v_mps, self.v_cov)[1]
+
+
+def speed_and_ci(v: npt.ArrayLike, v_cov: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Speed (N,) and its 95 % half-interval (N,) from velocities (N, 2) and covariances
+    (N, 2, 2), by the delta method along the velocity direction (trace/2 at zero speed)."""
+    vv = np.asarray(v, dtype=float).reshape(-1, 2)
+    C = np.asarray(v_cov, dtype=float).reshape(-1, 2, 2)
+    s = np.hypot(vv[:, 0], vv[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = vv / s[:, None]
+        var = np.einsum("ni,nij,nj->n", u, C, u)
+    var = np.where(s > 1e-9, var, np.trace(C, axis1=1, axis2=2) / 2.0)
+    return s, _Z95 * np.sqrt(np.maximum(var, 0.0))
+
+
+def estimate_noise_m(frames: npt.ArrayLike, xy_m: npt.ArrayLike) -> float:
+    """Position noise σ (m) from second differences of consecutive frames (robust, MAD).
+
+    For white noise σ, Δ²x has variance 6σ²; the median of a squared standard normal is
+    0.4549. Returns :data:`DEFAULT_SIGMA_M` when fewer than 5 consecutive triples exist.
+    """
+    f = np.asarray(frames, dtype=np.int64)
+    p = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+    ok = (np.diff(f)[:-1] == 1) & (np.diff(f)[1:] == 1) if len(f) >= 3 else np.zeros(0, bool)
+    d2 = p[2:] - 2 * p[1:-1] + p[:-2]
+    d2 = d2[ok & np.isfinite(d2).all(axis=1)] if len(ok) else d2[:0]
+    if len(d2) < 5:
+        return DEFAULT_SIGMA_M
+    var = float(np.median(d2.ravel() ** 2)) / (6 * 0.4549)
+    return max(np.sqrt(var), 1e-4)
+
+
+def _segments(frames: IntArray, max_gap: int) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of rows whose frame gaps are ≤ max_gap missing frames."""
+    if len(frames) == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(frames) - 1 > max_gap) + 1
+    edges = [0, *breaks.tolist(), len(frames)]
+    return list(itertools.pairwise(edges))
+
+
+@dataclass
+class _Segment:
+    track: int  # index into the inputs
+    rows: npt.NDArray[np.int64]  # input rows of this segment
+    grid_idx: npt.NDArray[np.int64]  # position of each row on the grid
+    xy: FloatArray  # (G, 2) grid positions (interpolated at missing)
+    cov: FloatArray  # (G, 2, 2)
+    observed: npt.NDArray[np.bool_]  # (G,)
+
+
+def _interp_rows(grid: IntArray, at: IntArray, values: FloatArray) -> FloatArray:
+    flat = values.reshape(len(values), -1)
+    out = np.stack([np.interp(grid, at, flat[:, c]) for c in range(flat.shape[1])], axis=1)
+    return out.reshape((len(grid), *values.shape[1:]))
+
+
+def estimate_tracks(
+    inputs: Sequence[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike | None]],
+    fps: float,
+    config: VelocityConfig | None = None,
+    track_ids: Sequence[Any] | None = None,
+    short: str = "raise",
+) -> list[TrackVelocity]:
+    """Estimate velocities for several tracks at once (Kalman segments run batched).
+
+    Args:
+        inputs: per track ``(frames (T,), xy_m (T, 2), cov_m2 (T, 2, 2) | None)``; frames
+            strictly increasing; a NaN position marks a missing frame only where the frame
+            lies inside a bridged gap — it raises :class:`NonFinitePositionError` otherwise.
+            ``cov_m2`` None → isotropic noise estimated from the track itself.
+        fps: frames per second.
+        config: estimator (default Kalman CV).
+        track_ids: labels used in error messages.
+        short: ``raise`` (:class:`TrackTooShortError`) or ``nan`` (leave NaN) when a segment
+            is shorter than the estimator needs.
+    """
+    cfg = config or VelocityConfig()
+    if not fps > 0:
+        raise InvalidArgumentError("fps", fps, "> 0")
+    if short not in ("raise", "nan"):
+        raise InvalidArgumentError("short", short, "raise, nan")
+    ids = list(track_ids) if track_ids is not None else list(range(len(inputs)))
+    need = cfg.min_frames(fps)
+    results: list[dict[str, Any]] = []
+    segs: list[_Segment] = []
+    for k, (f_in, xy_in, cov_in) in enumerate(inputs):
+        frames = np.asarray(f_in)
+        xy = np.asarray(xy_in, dtype=float).reshape(-1, 2)
+        tid = ids[k]
+        if frames.shape != (len(xy),):
+            raise VelocityError(f"track {tid}: {len(frames)} frames but {len(xy)} positions")
+        if (
+            len(frames)
+            and not np.issubdtype(frames.dtype, np.integer)
+            and (not np.isfinite(frames).all() or (frames != np.round(frames)).any())
+        ):
+            raise NonFinitePositionError(f"track {tid}: frame indices must be finite integers")
+        frames = frames.astype(np.int64)
+        if len(frames) > 1 and (np.diff(frames) <= 0).any():
+            bad = frames[1:][np.diff(frames) <= 0][:5].tolist()
+            raise VelocityError(f"track {tid}: frames must be strictly increasing; repeated/unsorted at {bad}")
+        finite = np.isfinite(xy).all(axis=1)
+        if cov_in is None:
+            sigma = estimate_noise_m(frames[finite], xy[finite])
+            cov = np.broadcast_to(sigma**2 * np.eye(2), (len(xy), 2, 2)).copy()
+        else:
+            cov = np.asarray(cov_in, dtype=float).reshape(-1, 2, 2)
+            if len(cov) != len(xy):
+                raise VelocityError(f"track {tid}: {len(cov)} covariances for {len(xy)} positions")
+            finite &= np.isfinite(cov).all(axis=(1, 2))
+        res = {
+            "frames": frames,
+            "xy": np.full((len(frames), 2), np.nan),
+            "v": np.full((len(frames), 2), np.nan),
+            "vc": np.full((len(frames), 2, 2), np.nan),
+            "seg": np.full(len(frames), -1, dtype=np.int64),
+        }
+        results.append(res)
+        # segments over the finite rows; NaN rows inside a bridged gap are filled from the grid
+        fin_rows = np.flatnonzero(finite)
+        if len(fin_rows) == 0:
+            if short == "raise":
+                raise NonFinitePositionError(
+                    f"track {tid}: all {len(frames)} positions are NaN/inf (frames "
+                    f"{frames[:1].tolist()}…{frames[-1:].tolist()}); no velocity can be estimated"
+                )
+            continue
+        for si, (a, b) in enumerate(_segments(frames[fin_rows], cfg.max_gap_frames)):
+            rows_f = fin_rows[a:b]
+            f0, f1 = int(frames[rows_f[0]]), int(frames[rows_f[-1]])
+            grid = np.arange(f0, f1 + 1)
+            if len(grid) < need:
+                if short == "raise":
+                    raise TrackTooShortError(
+                        f"track {tid}: segment frames {f0}–{f1} spans {len(grid)} frames; "
+                        f"method '{cfg.method}' needs at least {need}"
+                    )
+                continue
+            all_rows = np.flatnonzero((frames >= f0) & (frames <= f1))
+            obs = np.zeros(len(grid), dtype=bool)
+            obs[frames[rows_f] - f0] = True
+            if cfg.method == "window":
+                gxy = np.full((len(grid), 2), np.nan)
+                gcov = np.full((len(grid), 2, 2), np.nan)
+                gxy[frames[rows_f] - f0] = xy[rows_f]
+                gcov[frames[rows_f] - f0] = cov[rows_f]
+            else:
+                gxy = _interp_rows(grid, frames[rows_f], xy[rows_f])
+                gcov = _interp_rows(grid, frames[rows_f], cov[rows_f])
+            res["seg"][all_rows] = si
+            segs.append(_Segment(k, all_rows, frames[all_rows] - f0, gxy, gcov, obs))
+        bad_nan = (~finite) & (res["seg"] < 0)
+        if short == "raise" and bad_nan.any():
+            bf = frames[bad_nan][:5].tolist()
+            raise NonFinitePositionError(
+                f"track {tid}: NaN/inf positions at frames {bf} outside any bridged gap "
+                f"(max_gap_frames={cfg.max_gap_frames})"
+            )
+
+    if cfg.method == "kalman":
+        outs = _kalman_batched(segs, fps, cfg)
+    else:
+        outs = [_linear(s, fps, cfg) for s in segs]
+    for s, (pxy, pv, pvc) in zip(segs, outs, strict=True):
+        r = results[s.track]
+        r["xy"][s.rows] = pxy[s.grid_idx]
+        r["v"][s.rows] = pv[s.grid_idx]
+        r["vc"][s.rows] = pvc[s.grid_idx]
+    return [TrackVelocity(r["frames"], r["xy"], r["v"], r["vc"], r["seg"]) for r in results]
+
+
+def _linear(s: _Segment, fps: float, cfg: VelocityConfig) -> tuple[FloatArray, FloatArray, FloatArray]:
+    if cfg.method == "window":
+        return window_method(s.xy, s.cov, fps, cfg.window_for(fps))
+    if cfg.method == "savgol":
+        return savgol_method(s.xy, s.cov, fps, cfg.window_for(fps), cfg.polyorder)
+    return butter_method(s.xy, s.cov, fps, cfg.cutoff_hz, cfg.order)
+
+
+def _kalman_batched(
+    segs: list[_Segment], fps: float, cfg: VelocityConfig, budget_steps: int = 60_000
+) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
+    out: list[tuple[FloatArray, FloatArray, FloatArray] | None] = [None] * len(segs)
+    order = sorted(range(len(segs)), key=lambda i: -len(segs[i].observed))
+    i = 0
+    while i < len(order):
+        T = len(segs[order[i]].observed)
+        nb = max(1, budget_steps // max(T, 1))
+        batch = order[i : i + nb]
+        i += nb
+        B = len(batch)
+        z = np.zeros((B, T, 2))
+        R = np.broadcast_to(np.eye(2), (B, T, 2, 2)).copy()
+        obs = np.zeros((B, T), dtype=bool)
+        for j, si in enumerate(batch):
+            s = segs[si]
+            G = len(s.observed)
+            z[j, :G] = np.nan_to_num(s.xy)
+            R[j, :G] = np.where(s.observed[:, None, None], s.cov, np.eye(2))
+            obs[j, :G] = s.observed
+        xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=cfg.q)
+        for j, si in enumerate(batch):
+            G = len(segs[si].observed)
+            out[si] = (xs[j, :G, :2], xs[j, :G, 2:4], Ps[j, :G, 2:4, 2:4])
+    return [o for o in out if o is not None]
+
+
+def estimate_track(
+    frames: npt.ArrayLike,
+    xy_m: npt.ArrayLike,
+    fps: float,
+    config: VelocityConfig | None = None,
+    cov_m2: npt.ArrayLike | None = None,
+    track_id: Any = 0,
+    short: str = "raise",
+) -> TrackVelocity:
+    """One track: frames (T,), positions (T, 2) m, optional covariances (T, 2, 2) m².
+
+    NaN positions raise unless they fall inside a gap short enough to bridge; a segment
+    shorter than the estimator needs raises :class:`TrackTooShortError` (``short='raise'``).
+    """
+    return estimate_tracks([(frames, xy_m, cov_m2)], fps, config, [track_id], short=short)[0]
+
+
+def _check_columns(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise VelocityError(f"{what}: missing column(s) {missing}; got {list(df.columns)}")
+
+
+def estimate_velocities(
+    tracks: pd.DataFrame,
+    fps: float,
+    method: str = "kalman",
+    *,
+    H: npt.ArrayLike | None = None,
+    reproj_rmse_m: npt.ArrayLike | None = None,
+    sigma_px: float = 2.0,
+    foot_point: str = "bottom_centre",
+    short_tracks: str = "nan",
+    nan_positions: str = "gap",
+    **params: Any,
+) -> pd.DataFrame:
+    """Velocities for every track of a tracks table (docs/CONTRACTS.md §4 → §5).
+
+    Args:
+        tracks: columns frame, track_id, x_m, y_m (+ x1, y1, x2, y2 when ``H`` is given, or
+            foot_u_px, foot_v_px for ``foot_point='tracker'``).
+        fps: frames per second.
+        method: ``window`` (published), ``savgol``, ``butter``, ``kalman``.
+        H: (F, 3, 3) image→rink homographies indexed by frame (NaN where missing). With it,
+            positions are re-projected from the chosen foot point and the uncertainty comes
+            from ``sigma_px`` through the local Jacobian plus ``reproj_rmse_m`` (F,). Without
+            it, x_m / y_m are used as given and the noise is estimated from each track.
+        foot_point: ``bottom_centre`` (published), ``robust`` (stride-compensated) or
+            ``tracker`` (the table's foot_u_px / foot_v_px).
+        short_tracks: ``nan`` (rows kept with NaN velocity, band ``unknown``) or ``raise``.
+        nan_positions: ``gap`` (NaN rows are missing frames) or ``raise``.
+        **params: :class:`VelocityConfig` fields (window_frames, polyorder, cutoff_hz, order,
+            model, q, max_gap_frames).
+
+    Returns:
+        DataFrame with :data:`VELOCITY_COLUMNS` (``segment`` extends the contract), one row
+        per input row, sorted by track_id, frame.
+    """
+    cfg = VelocityConfig(method=method, **params)
+    if short_tracks not in ("nan", "raise"):
+        raise InvalidArgumentError("short_tracks", short_tracks, "nan, raise")
+    if nan_positions not in ("gap", "raise"):
+        raise InvalidArgumentError("nan_positions", nan_positions, "gap, raise")
+    _check_columns(tracks, TRACK_COLUMNS, "estimate_velocities tracks")
+    df = tracks.sort_values(["track_id", "frame"], kind="stable").reset_index(drop=True)
+    dup = df.duplicated(["track_id", "frame"])
+    if dup.any():
+        r = df.loc[dup].iloc[0]
+        raise VelocityError(f"tracks: duplicate row for track {r['track_id']} at frame {int(r['frame'])}")
+    frames_all = df["frame"].to_numpy()
+    if len(df) and (not np.isfinite(frames_all.astype(float)).all() or (frames_all < 0).any()):
+        raise NonFinitePositionError("tracks: frame column must hold non-negative integers")
+    frames_all = frames_all.astype(np.int64)
+    Hs: FloatArray | None = None
+    if H is not None:
+        Hs = np.asarray(H, dtype=float).reshape(-1, 3, 3)
+        if len(df) and frames_all.max() >= len(Hs):
+            raise VelocityError(
+                f"H has {len(Hs)} frames but tracks reach frame {int(frames_all.max())}"
+            )
+    elif foot_point != "bottom_centre":
+        raise InvalidArgumentError("foot_point", foot_point, "bottom_centre when H is not given")
+    rmse = None if reproj_rmse_m is None else np.asarray(reproj_rmse_m, dtype=float).reshape(-1)
+    if rmse is not None and Hs is not None and len(rmse) != len(Hs):
+        raise VelocityError(f"reproj_rmse_m has {len(rmse)} frames, H has {len(Hs)}")
+
+    inputs: list[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike | None]] = []
+    ids: list[Any] = []
+    groups = list(df.groupby("track_id", sort=False).indices.items())
+    for tid, idx in groups:
+        g = df.iloc[idx]
+        fr = frames_all[idx]
+        if Hs is not None:
+            if foot_point == "tracker":
+                _check_columns(g, ("foot_u_px", "foot_v_px"), "tracks (foot_point='tracker')")
+                uv = g[["foot_u_px", "foot_v_px"]].to_numpy(dtype=float)
+            else:
+                _check_columns(g, ("x1", "y1", "x2", "y2"), f"tracks (foot_point='{foot_point}')")
+                boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
+                ok = np.isfinite(boxes).all(axis=1)
+                uv = np.full((len(g), 2), np.nan)
+                if ok.any():
+                    uv[ok] = foot_points(boxes[ok], foot_point)
+            Hf = Hs[fr]
+            xy = project_points(Hf, uv)
+            J = homography_jacobian(Hf, uv)
+            cov: npt.ArrayLike | None = position_covariance(J, sigma_px, None if rmse is None else rmse[fr])
+        else:
+            xy = g[["x_m", "y_m"]].to_numpy(dtype=float)
+            cov = None
+        if nan_positions == "raise" and not np.isfinite(xy).all():
+            bad = fr[~np.isfinite(xy).all(axis=1)][:5].tolist()
+            raise NonFinitePositionError(f"track {tid}: NaN/inf positions at frames {bad}")
+        inputs.append((fr, xy, cov))
+        ids.append(tid)
+    est = estimate_tracks(inputs, fps, cfg, ids, short="raise" if short_tracks == "raise" else "nan")
+    parts = []
+    win = cfg.window_for(fps)
+    for tid, tv in zip(ids, est, strict=True):
+        speed, ci = speed_and_ci(tv.v_mps, tv.v_cov)
+        parts.append(
+            pd.DataFrame(
+                {
+                    "frame": tv.frames,
+                    "track_id": np.full(len(tv.frames), tid),
+                    "x_m": tv.xy_m[:, 0],
+                    "y_m": tv.xy_m[:, 1],
+                    "vx_mps": tv.v_mps[:, 0],
+                    "vy_mps": tv.v_mps[:, 1],
+                    "speed_mps": speed,
+                    "speed_ci95_mps": ci,
+                }
+            )
+        )
+        parts[-1]["segment"] = tv.segment
+    if parts:
+        out = pd.concat(parts, ignore_index=True)
+    else:
+        out = pd.DataFrame({c: pd.Series(dtype=float) for c in VELOCITY_COLUMNS if c not in ("method", "band")})
+    out["method"] = method
+    out["window_frames"] = np.int64(win)
+    out["band"] = bands_of(out["speed_mps"].to_numpy(dtype=float)).astype(str)
+    if len(df):
+        out["track_id"] = out["track_id"].astype(df["track_id"].dtype)
+    return out[list(VELOCITY_COLUMNS)]

@@ -1,0 +1,191 @@
+"""Velocity estimators for one gap-free, regularly sampled position sequence.
+
+Each estimator maps positions (T, 2) in metres at ``fps`` to smoothed positions (T, 2),
+velocities (T, 2) in m/s and velocity covariances (T, 2, 2) from per-frame position
+covariances (T, 2, 2). The linear estimators' covariances are exact propagations through
+their linear operator (independent frames assumed): ``Cov v_i = Σ_j M_ij² C_j``.
+
+* ``window``  — published: forward difference over N frames, ``(p[t+N] − p[t]) / (N/fps)``;
+  the last N frames of a segment have no estimate (NaN).
+* ``savgol``  — Savitzky–Golay derivative (``scipy.signal.savgol_filter``, ``deriv=1``).
+* ``butter``  — zero-phase Butterworth low-pass (``butter`` + ``filtfilt``) then central
+  differences (``numpy.gradient``).
+* ``kalman``  — constant-velocity/acceleration Kalman + RTS smoother (:mod:`.kalman`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.signal import butter, filtfilt, savgol_filter
+
+from tasks.velocity.errors import VelocityArgumentError as InvalidArgumentError
+from tasks.velocity.kalman import rts_smooth
+
+FloatArray = npt.NDArray[np.float64]
+METHODS: tuple[str, ...] = ("window", "savgol", "butter", "kalman")
+
+
+@dataclass(frozen=True)
+class VelocityConfig:
+    """Estimator choice and parameters.
+
+    Attributes:
+        method: one of :data:`METHODS`.
+        window_frames: window method N (default 10); Savitzky–Golay window length (odd;
+            default the odd number nearest 0.7 s). Ignored by ``butter`` and ``kalman``.
+        polyorder: Savitzky–Golay polynomial order.
+        cutoff_hz, order: Butterworth low-pass.
+        model: Kalman motion model ``cv`` or ``ca``; ``q`` its process-noise spectral density
+            (m²/s³ for cv, m²/s⁵ for ca).
+        max_gap_frames: missing frames bridged inside a segment (interpolated for the linear
+            filters, predicted by the Kalman filter); a longer gap splits the track.
+    """
+
+    method: str = "kalman"
+    window_frames: int | None = None
+    polyorder: int = 2
+    cutoff_hz: float = 1.5
+    order: int = 2
+    model: str = "cv"
+    q: float = 3.0
+    max_gap_frames: int = 30
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InvalidArgumentError("velocity method", self.method, ", ".join(METHODS))
+        if self.window_frames is not None and (
+            not isinstance(self.window_frames, int | np.integer) or self.window_frames < 1
+        ):
+            raise InvalidArgumentError("window_frames", self.window_frames, "an integer ≥ 1")
+        if (
+            self.method == "savgol"
+            and self.window_frames is not None
+            and (self.window_frames % 2 == 0 or self.window_frames <= self.polyorder)
+        ):
+            raise InvalidArgumentError(
+                "window_frames", self.window_frames,
+                f"an odd integer > polyorder ({self.polyorder}) for savgol",
+            )
+        if not 1 <= self.polyorder <= 5:
+            raise InvalidArgumentError("polyorder", self.polyorder, "1..5")
+        if not self.cutoff_hz > 0:
+            raise InvalidArgumentError("cutoff_hz", self.cutoff_hz, "> 0")
+        if not 1 <= self.order <= 8:
+            raise InvalidArgumentError("order", self.order, "1..8")
+        if self.model not in ("cv", "ca"):
+            raise InvalidArgumentError("kalman model", self.model, "cv, ca")
+        if not self.q > 0:
+            raise InvalidArgumentError("q", self.q, "> 0")
+        if self.max_gap_frames < 0:
+            raise InvalidArgumentError("max_gap_frames", self.max_gap_frames, "≥ 0")
+
+    def window_for(self, fps: float) -> int:
+        """The window length in frames this config uses at ``fps`` (0 for the Kalman smoother,
+        whose support is the whole segment; ``round(fps / cutoff_hz)`` for Butterworth)."""
+        if self.method == "window":
+            return int(self.window_frames or 10)
+        if self.method == "savgol":
+            if self.window_frames is not None:
+                return int(self.window_frames)
+            w = round(0.7 * fps) | 1
+            return max(w, self.polyorder + 2 | 1)
+        if self.method == "butter":
+            return round(fps / self.cutoff_hz)
+        return 0
+
+    def min_frames(self, fps: float) -> int:
+        """Fewest frames a segment needs for this estimator."""
+        if self.method == "window":
+            return self.window_for(fps) + 1
+        if self.method == "savgol":
+            return self.window_for(fps)
+        if self.method == "butter":
+            return 3 * (self.order + 1) + 1
+        return 2
+
+
+def _operator_cov(apply: Callable[[FloatArray], FloatArray], cov: FloatArray, block: int = 401) -> FloatArray:
+    """Σ_j M_ij² C_j for the linear operator ``apply`` (acting along axis 0) on length T.
+
+    Exact for T ≤ ``block``; beyond, edge rows come from the operator on a ``block``-long
+    sequence and interior rows from its central row as a convolution kernel.
+    """
+    T = len(cov)
+    flat = cov.reshape(T, 4)
+    L = min(T, block)
+    M = apply(np.eye(L))  # (L, L): row i = output i's weights
+    M2 = M**2
+    if T == L:
+        return (M2 @ flat).reshape(T, 2, 2)
+    out = np.empty((T, 4))
+    h = L // 2
+    out[:h] = M2[:h] @ flat[:L]
+    out[T - (L - h) :] = M2[h:] @ flat[T - L :]
+    kernel = M2[h]  # weights of output h over inputs 0..L-1
+    for c in range(4):
+        # interior output i uses inputs i-h .. i-h+L-1
+        out[h : T - L + h, c] = np.correlate(flat[:, c], kernel, mode="valid")[: T - L]
+    return out.reshape(T, 2, 2)
+
+
+def window_method(xy: FloatArray, cov: FloatArray, fps: float, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Published forward-window estimate; rows without ``t + n`` inside the segment are NaN."""
+    T = len(xy)
+    v = np.full((T, 2), np.nan)
+    vc = np.full((T, 2, 2), np.nan)
+    if n < T:
+        scale = fps / n
+        v[: T - n] = (xy[n:] - xy[: T - n]) * scale
+        vc[: T - n] = (cov[n:] + cov[: T - n]) * scale**2
+    return xy.copy(), v, vc
+
+
+def savgol_method(
+    xy: FloatArray, cov: FloatArray, fps: float, window: int, polyorder: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Savitzky–Golay smoothing (deriv 0) and derivative (deriv 1) with mode ``interp``."""
+    dt = 1.0 / fps
+    pos = savgol_filter(xy, window, polyorder, deriv=0, axis=0, mode="interp")
+    v = savgol_filter(xy, window, polyorder, deriv=1, delta=dt, axis=0, mode="interp")
+
+    def op(eye: FloatArray) -> FloatArray:
+        w = min(window, len(eye))
+        w = w if w % 2 else w - 1
+        return np.asarray(savgol_filter(eye, w, min(polyorder, w - 1), deriv=1, delta=dt, axis=0, mode="interp"))
+
+    return pos, v, _operator_cov(op, cov, block=max(401, 4 * window + 1))
+
+
+def butter_method(
+    xy: FloatArray, cov: FloatArray, fps: float, cutoff_hz: float, order: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Zero-phase Butterworth low-pass then central differences."""
+    wn = min(cutoff_hz / (fps / 2.0), 0.99)
+    b, a = butter(order, wn)
+    dt = 1.0 / fps
+
+    def smooth(x: FloatArray) -> FloatArray:
+        # long odd-extension padding so the filter's transient settles (a ramp stays a ramp)
+        padlen = min(max(3 * max(len(a), len(b)), int(3 * fps / cutoff_hz)), len(x) - 1)
+        return np.asarray(filtfilt(b, a, x, axis=0, padlen=padlen))
+
+    pos = smooth(xy)
+    v = np.gradient(pos, dt, axis=0)
+
+    def op(eye: FloatArray) -> FloatArray:
+        return np.asarray(np.gradient(smooth(eye), dt, axis=0))
+
+    block = max(401, int(8 * fps / cutoff_hz) | 1)
+    return pos, v, _operator_cov(op, cov, block=block)
+
+
+def kalman_method(
+    xy: FloatArray, cov: FloatArray, observed: npt.NDArray[np.bool_], fps: float, model: str, q: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Kalman + RTS on one segment (missing frames = prediction only)."""
+    xs, Ps = rts_smooth(xy[None], cov[None], observed[None], 1.0 / fps, model=model, q=q)
+    return xs[0, :, :2], xs[0, :, 2:4], Ps[0, :, 2:4, 2:4]

@@ -1,0 +1,89 @@
+"""The pipeline functions under the flows, called directly (no Prefect)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from flowkit import encode_clip
+
+from flows import stages
+from flows.store import ChunkCache
+from tasks.config import ChunkConfig, PipelineConfig
+from tasks.video import fingerprint_video, plan_chunks, probe_video
+
+
+def _jobs(video: Path, chunk_s: float) -> list[stages.ChunkJob]:
+    info = probe_video(video)
+    fp = fingerprint_video(video, info.n_frames)
+    return [
+        stages.ChunkJob("g", str(video), fp, c.start, c.stop, i, info.width, info.height)
+        for i, c in enumerate(plan_chunks(info.n_frames, info.fps, chunk_s))
+    ]
+
+
+def test_chunk_files_tile_the_video_and_are_reused_from_the_cache(tmp_path: Path) -> None:
+    video = encode_clip(tmp_path / "g.mp4", 30)
+    cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=0.4, detector=None, landmark_detector=None))
+    cache = ChunkCache(tmp_path / "cache")
+    jobs = _jobs(video, 0.4)
+    paths = [stages.analyze_chunk(j, cfg, cache) for j in reversed(jobs)]
+    arrays = stages.load_chunks(paths)
+    assert arrays["frame"].tolist() == list(range(30))
+    assert arrays["hm_H"].shape == (30, 3, 3)
+    mtimes = [p.stat().st_mtime_ns for p in paths]
+    again = [stages.analyze_chunk(j, cfg, cache) for j in reversed(jobs)]
+    assert again == paths and [p.stat().st_mtime_ns for p in again] == mtimes
+
+
+def test_chunks_that_leave_a_gap_are_refused(tmp_path: Path) -> None:
+    video = encode_clip(tmp_path / "g.mp4", 30)
+    cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=0.4, detector=None, landmark_detector=None))
+    cache = ChunkCache(tmp_path / "cache")
+    jobs = _jobs(video, 0.4)
+    paths = [stages.analyze_chunk(j, cfg, cache) for j in (jobs[0], jobs[2])]
+    with pytest.raises(Exception, match="gaps or overlaps"):
+        stages.load_chunks(paths)
+
+
+def test_an_injected_failure_leaves_no_chunk_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    video = encode_clip(tmp_path / "g.mp4", 30)
+    cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=0.4, detector=None, landmark_detector=None))
+    cache = ChunkCache(tmp_path / "cache")
+    job = _jobs(video, 0.4)[1]
+    monkeypatch.setenv("RINKFLOW_FAIL_AT", "chunk:g:1")
+    with pytest.raises(stages.InjectedFailure, match="chunk:g:1"):
+        stages.analyze_chunk(job, cfg, cache)
+    assert not list((tmp_path / "cache").rglob("*.npz"))
+
+
+def test_the_chunk_key_changes_with_the_chunk_config_only(tmp_path: Path) -> None:
+    video = encode_clip(tmp_path / "g.mp4", 10)
+    job = _jobs(video, 10)[0]
+    cache = ChunkCache(tmp_path)
+    base = PipelineConfig(chunk=ChunkConfig(detector=None))
+    assert stages.chunk_key(cache, job, base) == stages.chunk_key(cache, job, PipelineConfig(chunk=ChunkConfig(detector=None), velocity_window_frames=9))
+    assert stages.chunk_key(cache, job, base) != stages.chunk_key(cache, job, PipelineConfig(chunk=ChunkConfig(detector=None, registration_scale=1.0)))
+
+
+def test_stage_availability_names_what_is_missing() -> None:
+    avail = stages.stage_availability()
+    assert set(avail) == set(stages.STAGE_FUNCTIONS)
+    for stage, why in avail.items():
+        assert why == "ok" or why.startswith("missing tasks."), (stage, why)
+
+
+def test_detections_table_numbers_boxes_within_each_frame() -> None:
+    arrays = {
+        "det_frame": np.array([3, 1, 3, 3]),
+        "det_xyxy": np.arange(16, dtype=np.float32).reshape(4, 4),
+        "det_score": np.array([0.9, 0.8, 0.7, 0.6], np.float32),
+        "det_class_id": np.array([0, 1, 4, 2], np.int32),
+        "class_names": np.array([], dtype=str),
+    }
+    df = stages.detections_table(arrays)
+    assert df["frame"].tolist() == [1, 3, 3, 3]
+    assert df["detection_id"].tolist() == [0, 0, 1, 2]
+    assert df["class_name"].tolist() == ["player_dark", "player_light", "referee", "goalie_light"]
+    assert df["team"].tolist() == ["dark", "light", "none", "light"]
