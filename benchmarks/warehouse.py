@@ -36,7 +36,9 @@ IMPACTS_PER_GAME = 250
 BANDS = np.array(["very_low", "low", "medium", "high", "very_high"])
 
 
-def generate_game(root: Path, season: str, g: int, n_frames: int, rng: np.random.Generator) -> int:
+def generate_game(
+    root: Path, season: str, g: int, n_frames: int, rng: np.random.Generator, with_tracks: bool
+) -> int:
     game_id = f"g{g:03d}"
     per_frame = PLAYERS_PER_FRAME + REFEREES_PER_FRAME
     n = n_frames * per_frame
@@ -78,6 +80,11 @@ def generate_game(root: Path, season: str, g: int, n_frames: int, rng: np.random
         "velocities",
         prepare_table("velocities", vel, game_id=game_id, season=season, fps=FPS),
     )
+    if with_tracks:  # the tracks table (identity + positions; boxes left null) of the same rows
+        trk = vel.select(["frame", "track_id", "player_id", "team", "role", "x_m", "y_m"])
+        write_partition(
+            root, "tracks", prepare_table("tracks", trk, game_id=game_id, season=season, fps=FPS)
+        )
     k = IMPACTS_PER_GAME
     f_imp = np.sort(rng.integers(0, n_frames, k)).astype(np.int32)
     a_slot = rng.integers(0, 6, k)
@@ -170,6 +177,7 @@ def main() -> int:
     ap.add_argument("--games", type=int, default=16)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--keep", action="store_true", help="keep the generated warehouse")
+    ap.add_argument("--no-tracks", action="store_true", help="skip the tracks table (faster)")
     args = ap.parse_args()
     per_frame = PLAYERS_PER_FRAME + REFEREES_PER_FRAME
     n_frames = -(-args.rows // (args.games * per_frame))
@@ -178,7 +186,7 @@ def main() -> int:
         rng = np.random.default_rng(7)
         t0 = time.perf_counter()
         total = sum(
-            generate_game(tmp / "parquet", "2025-26", g, n_frames, rng)
+            generate_game(tmp / "parquet", "2025-26", g, n_frames, rng, not args.no_tracks)
             for g in range(1, args.games + 1)
         )
         t_gen = time.perf_counter() - t0
@@ -195,6 +203,11 @@ def main() -> int:
             "baseline: SELECT count(*) FROM velocities": "SELECT count(*) FROM velocities",
             "baseline: GROUP BY track over velocities": (
                 "SELECT game_id, track_id, max(speed_mps) FROM velocities GROUP BY ALL"
+            ),
+            "track_summary recomputed live over velocities (what refresh stores)": (
+                "SELECT season, game_id, track_id, player_id, max(team), max(role), count(*), "
+                "sum(speed_mps), max(speed_mps), min(frame), max(frame) FROM velocities "
+                "WHERE speed_mps IS NOT NULL GROUP BY season, game_id, track_id, player_id"
             ),
             "player_exposure (per player per game)": "SELECT * FROM player_exposure",
             "player_season_exposure (per player per season)": "SELECT * FROM player_season_exposure",

@@ -40,7 +40,7 @@ def configure(warehouse: str | Path | None = None, quiet: bool = False) -> None:
         home.mkdir(parents=True, exist_ok=True)
         os.environ["PREFECT_HOME"] = str(home.resolve())
     if quiet:
-        os.environ["PREFECT_LOGGING_LEVEL"] = "WARNING"
+        os.environ["PREFECT_LOGGING_LEVEL"] = "CRITICAL"
 
 
 def _exit_on_sigterm(signum: int, frame: object) -> None:

@@ -119,7 +119,9 @@ def _cached_stage(
 
 
 @task(name="stabilize homographies", **_TASK_OPTS)
-def stabilize_task(chunk_paths: list[str], key: str, cache_root: str, options: dict[str, Any]) -> str:
+def stabilize_task(
+    chunk_paths: list[str], image_wh: tuple[int, int], key: str, cache_root: str, options: dict[str, Any]
+) -> str:
     from tasks.homography.types import HomographySeries
 
     fn = stages.resolve_stage("stabilize")
@@ -128,7 +130,8 @@ def stabilize_task(chunk_paths: list[str], key: str, cache_root: str, options: d
     def compute(tmp: Path) -> None:
         arrays = stages.load_chunks(chunk_paths)
         series: HomographySeries = fn(
-            stages.measured_from_chunks(arrays), stages.interframe_from_chunks(arrays), **options
+            stages.measured_from_chunks(arrays), stages.interframe_from_chunks(arrays),
+            image_wh=tuple(image_wh), **options,
         )
         with open(tmp, "wb") as fh:
             np.savez(
@@ -245,9 +248,9 @@ def write_outputs_task(
         tables["detections"] = prepare_table("detections", stages.detections_table(arrays), **kw)
     if "stabilize" in stage_files:
         tables["frames"] = prepare_table("frames", stages.frames_table(_load_series(stage_files["stabilize"]), arrays["frame"]), **kw)
-    for name in ("tracks", "velocities", "impacts", "player_impacts"):
-        if name in stage_files:
-            tables[name] = prepare_table(name, pd.read_parquet(stage_files[name]), drop_extra=True, **kw)
+    frames_of = {name: pd.read_parquet(stage_files[name]) for name in ("tracks", "velocities", "impacts", "player_impacts") if name in stage_files}
+    for name, df in frames_of.items():
+        tables[name] = prepare_table(name, df, drop_extra=True, **kw)
     written = write_game_tables(p["parquet"], tables, game_id=game.game_id, season=game.season)
     out = {k: str(v) for k, v in written.items()}
     mcap_fn = stages.resolve_stage("write_mcap") if config.write_mcap else None
@@ -302,6 +305,8 @@ def process_game(
         "game %s/%s: %d frames at %.2f fps, %dx%d, %d chunks", game.season, game.game_id,
         info.n_frames, info.fps, info.width, info.height, len(chunks),
     )
+    if truth_dir is None and game.video.with_suffix(".truth").is_dir():
+        truth_dir = str(game.video.with_suffix(".truth"))  # the oracle's layout (CONTRACTS §1)
     jobs = [
         stages.ChunkJob(game.game_id, str(game.video), fingerprint, c.start, c.stop, i, info.width,
                         info.height, game.rink, truth_dir)
@@ -318,8 +323,8 @@ def process_game(
     files: dict[str, str] = {}
     ran = ["decode", *[str(s) for s in np.load(chunk_paths[0])["stages"].tolist()]]
     try:
-        if availability["stabilize"] == "ok" and "measure_frame" in ran:
-            files["stabilize"] = stabilize_task(chunk_paths, key["stabilize"], str(p["cache"]), dict(config.stabilize_options))
+        if availability["stabilize"] == "ok" and "localize_chunk" in ran:
+            files["stabilize"] = stabilize_task(chunk_paths, (info.width, info.height), key["stabilize"], str(p["cache"]), dict(config.stabilize_options))
             ran.append("stabilize")
         if availability["track_game"] == "ok" and "stabilize" in files and "person_detection" in ran:
             files["tracks"] = track_task(
@@ -343,8 +348,8 @@ def process_game(
             )
             ran.append("find_impacts")
         tables = write_outputs_task(game, info, fingerprint, config, str(wh), chunk_paths, files)
-    except RinkflowError as exc:
-        raise GameFailedError(f"game {game.season}/{game.game_id}: {exc}") from exc
+    except Exception as exc:
+        raise GameFailedError(f"game {game.season}/{game.game_id}: {type(exc).__name__}: {exc}") from exc
     ledger.put(GameRecord(game.season, game.game_id, fingerprint, PIPELINE_VERSION, config.digest(), str(game.video), now_iso()))
     wall = time.perf_counter() - t0
     logger.info("game %s/%s: done in %.1f s (%.1f frames/s)", game.season, game.game_id, wall, info.n_frames / wall)

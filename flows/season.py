@@ -101,7 +101,14 @@ def _game_flow(workers: int, dask_address: str | None) -> Any:
     return process_game.with_options(task_runner=ThreadPoolTaskRunner(max_workers=workers))
 
 
-@flow(name="ingest-season", flow_run_name="ingest {season}", task_runner=ThreadPoolTaskRunner(max_workers=1))
+def _run_name() -> str:
+    from prefect.runtime import flow_run
+
+    params = flow_run.parameters
+    return f"ingest {params.get('season') or Path(str(params.get('source', '?'))).name}"
+
+
+@flow(name="ingest-season", flow_run_name=_run_name, task_runner=ThreadPoolTaskRunner(max_workers=1))
 def ingest_season(
     source: str,
     season: str | None = None,

@@ -36,8 +36,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 STAGE_FUNCTIONS: dict[str, tuple[tuple[str, str], ...]] = {
     "person_detection": (("tasks.detection.base", "get_detector"),),
     "landmark_detection": (("tasks.detection.base", "get_landmark_detector"),),
-    "measure_frame": (("tasks.homography", "measure_frame"), ("tasks.homography.measure", "measure_frame")),
-    "interframe": (("tasks.homography", "interframe"), ("tasks.homography.interframe", "interframe")),
+    "localize_chunk": (("tasks.homography", "localize_chunk"),),
     "appearance_features": (("tasks.tracking", "appearance_features"),),
     "stabilize": (("tasks.homography", "stabilize"), ("tasks.homography.stabilize", "stabilize")),
     "track_game": (("tasks.tracking", "track_game"),),
@@ -153,8 +152,7 @@ def chunk_key(cache: ChunkCache, job: ChunkJob, config: PipelineConfig) -> str:
         stop=job.stop,
         config=config.stage_digest("chunk"),
         models=model_digest(),
-        stages=sorted(s for s in ("person_detection", "landmark_detection", "measure_frame",
-                                  "interframe", "appearance_features") if resolve_stage(s)),
+        stages=sorted(s for s, fn in _chunk_stages(config.chunk).items() if fn is not None),
     )
 
 
@@ -168,43 +166,18 @@ def _rink_for(job: ChunkJob) -> Any:
     return load_rink(job.rink)
 
 
-def _gray(img: npt.NDArray[np.uint8], scale: float) -> npt.NDArray[np.uint8]:
+def _gray(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
     import cv2
 
-    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if scale != 1.0:
-        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    return np.asarray(gray, dtype=np.uint8)
+    return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
 
 
-def _person_mask(shape_hw: tuple[int, int], xyxy: npt.NDArray[np.float32], scale: float) -> npt.NDArray[np.uint8]:
-    """(h, w) uint8 mask, 255 on the static scene, 0 inside person boxes (for registration)."""
-    h, w = shape_hw
-    mask = np.full((h, w), 255, np.uint8)
-    for x1, y1, x2, y2 in np.asarray(xyxy, dtype=np.float64) * scale:
-        mask[max(0, int(y1)) : min(h, int(y2) + 1), max(0, int(x1)) : min(w, int(x2) + 1)] = 0
-    return mask
+CHUNK_STAGES: tuple[str, ...] = ("person_detection", "landmark_detection", "localize_chunk", "appearance_features")
 
 
-def analyze_chunk(job: ChunkJob, config: PipelineConfig, cache: ChunkCache) -> Path:
-    """Decode one frame range and run every per-frame stage that exists; save an ``.npz``.
-
-    Arrays in the file (F = frames in the chunk, N = detections, L = landmarks, K = inliers):
-    ``frame`` (F,) int64; ``det_frame`` (N,), ``det_xyxy`` (N, 4), ``det_score`` (N,),
-    ``det_class_id`` (N,), ``class_names`` (C,); ``feat`` (N, D) float32;
-    ``lm_frame`` (L,), ``lm_uv`` (L, 2), ``lm_score`` (L,), ``lm_group`` (L,), ``lm_name`` (L,);
-    ``hm_H`` (F, 3, 3) NaN where none, ``hm_n_landmarks`` / ``hm_n_inliers`` (F,),
-    ``hm_rmse_m`` (F,), ``hm_reason`` (F,), ``hm_in_frame`` (K,), ``hm_uv`` / ``hm_xy`` (K, 2),
-    ``hm_names`` (K,); ``inter_H`` (F, 3, 3): image of frame i−1 → frame i, NaN where none
-    (the chunk decodes one frame before ``start`` so its first entry is defined);
-    ``stages`` the per-frame stages that ran. Returns the cached path (existing → no work).
-    """
-    out = cache.path("chunk", chunk_key(cache, job, config))
-    if out.is_file():
-        return out
-    cfg = config.chunk
-    have = {s: resolve_stage(s) for s in ("person_detection", "landmark_detection", "measure_frame",
-                                           "interframe", "appearance_features")}
+def _chunk_stages(cfg: Any) -> dict[str, Callable[..., Any] | None]:
+    """The per-frame stages a chunk runs under ``cfg`` (None: absent or switched off)."""
+    have = {s: resolve_stage(s) for s in CHUNK_STAGES}
     if cfg.detector is None:
         have["person_detection"] = None
     if cfg.landmark_detector is None:
@@ -212,7 +185,39 @@ def analyze_chunk(job: ChunkJob, config: PipelineConfig, cache: ChunkCache) -> P
     if have["person_detection"] is None:
         have["appearance_features"] = None
     if have["landmark_detection"] is None:
-        have["measure_frame"] = None
+        have["localize_chunk"] = None
+    return have
+
+
+def analyze_chunk(
+    job: ChunkJob, config: PipelineConfig, cache: ChunkCache, timings: dict[str, float] | None = None
+) -> Path:
+    """Decode one frame range and run every per-frame stage that exists; save an ``.npz``.
+
+    Stages, in batches of ``config.chunk.batch_frames`` frames: person detection (+ class-aware
+    de-dup inside the detector), landmark detection (one forward pass when one model does both),
+    appearance features, and ``tasks.homography.localize_chunk`` (per-frame measurement +
+    inter-frame registration masked by the person boxes, carrying the previous batch's last
+    frame and homography). The chunk decodes the frame before ``start`` so its first
+    registration is defined.
+
+    Arrays in the file (F = frames in the chunk, N = detections, L = landmarks, K = inliers):
+    ``frame`` (F,) int64; ``det_frame`` (N,), ``det_xyxy`` (N, 4), ``det_score`` (N,),
+    ``det_class_id`` (N,), ``class_names`` (C,); ``feat`` (N, D) float32;
+    ``lm_frame`` (L,), ``lm_uv`` (L, 2), ``lm_score`` (L,), ``lm_group`` (L,), ``lm_name`` (L,);
+    ``hm_H`` (F, 3, 3) NaN where none, ``hm_n_landmarks`` / ``hm_n_inliers`` (F,),
+    ``hm_rmse_m`` (F,), ``hm_reason`` (F,), ``hm_in_frame`` (K,), ``hm_uv`` / ``hm_xy`` (K, 2),
+    ``hm_names`` (K,); ``inter_H`` (F, 3, 3): image of frame i−1 → frame i, NaN where none;
+    ``stages`` the per-frame stages that ran. Returns the cached path (existing → no work).
+    ``timings``, when given, accumulates seconds per step (decode, detect, features, localize,
+    save) for benchmarks.
+    """
+    tick = _Ticker(timings)
+    out = cache.path("chunk", chunk_key(cache, job, config))
+    if out.is_file():
+        return out
+    cfg = config.chunk
+    have = _chunk_stages(cfg)
     person = _detector("person_detection", cfg.detector, _detector_options(cfg.detector_options, job),
                        job.start) if have["person_detection"] and cfg.detector else None
     landmark = _detector("landmark_detection", cfg.landmark_detector,
@@ -220,117 +225,139 @@ def analyze_chunk(job: ChunkJob, config: PipelineConfig, cache: ChunkCache) -> P
         if have["landmark_detection"] and cfg.landmark_detector else None
     joint = (person is not None and landmark is not None and hasattr(person, "detect_all")
              and cfg.detector == cfg.landmark_detector and dict(cfg.detector_options) == dict(cfg.landmark_options))
-    measure, interframe, features_fn = have["measure_frame"], have["interframe"], have["appearance_features"]
-    rink = _rink_for(job) if measure is not None else None
+    localize, features_fn = have["localize_chunk"], have["appearance_features"]
+    rink = _rink_for(job) if localize is not None else None
+    static_mask: Callable[..., Any] | None = None
+    if localize is not None:
+        from tasks.homography.interframe import static_mask as _static_mask
 
-    first = max(0, job.start - 1)
+        static_mask = _static_mask
+
     F = job.stop - job.start
-    frames_idx = np.arange(job.start, job.stop, dtype=np.int64)
-    det_parts: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "xyxy", "score", "cid", "feat")}
-    lm_parts: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "score", "group", "name")}
+    det: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "xyxy", "score", "cid", "feat")}
+    lmk: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "score", "group", "name")}
+    inl: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "xy", "names")}
     hm_H = np.full((F, 3, 3), np.nan)
     hm_nl = np.zeros(F, np.int32)
     hm_ni = np.zeros(F, np.int32)
     hm_rmse = np.full(F, np.nan)
     hm_reason = np.full(F, "", dtype=object)
-    hm_inl: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "xy", "names")}
     inter_H = np.full((F, 3, 3), np.nan)
     class_names: tuple[str, ...] = ()
     prev_gray: npt.NDArray[np.uint8] | None = None
     prev_H: npt.NDArray[np.float64] | None = None
-    scale = cfg.registration_scale
     batch: list[tuple[int, npt.NDArray[np.uint8]]] = []
 
     def flush() -> None:
         nonlocal prev_gray, prev_H, class_names
         if not batch:
             return
+        idxs = [idx for idx, _ in batch]
         imgs = [img for _, img in batch]
+        for idx in idxs:
+            fail_point(f"frame:{job.game_id}:{idx}")
+        tick("decode")
         if joint and person is not None:  # one forward pass gives both (RinkNet)
             dets, lms = person.detect_all(imgs)
         else:
             dets = person.detect(imgs) if person is not None else None
             lms = landmark.detect(imgs) if landmark is not None else None
-        for k, (idx, img) in enumerate(batch):
-            d = dets[k] if dets is not None else None
-            i = idx - job.start
-            fail_point(f"frame:{job.game_id}:{idx}")
-            if d is not None:
+        tick("detect")
+        if dets is not None:
+            for idx, img, d in zip(idxs, imgs, dets, strict=True):
                 class_names = d.class_names
-                det_parts["frame"].append(np.full(len(d), idx, np.int64))
-                det_parts["xyxy"].append(d.xyxy)
-                det_parts["score"].append(d.score)
-                det_parts["cid"].append(d.class_id)
+                det["frame"].append(np.full(len(d), idx, np.int64))
+                det["xyxy"].append(d.xyxy)
+                det["score"].append(d.score)
+                det["cid"].append(d.class_id)
                 if features_fn is not None:
-                    det_parts["feat"].append(np.asarray(features_fn(img, d), dtype=np.float32).reshape(len(d), -1))
-            if lms is not None:
-                lm = lms[k]
-                lm_parts["frame"].append(np.full(len(lm), idx, np.int64))
-                lm_parts["uv"].append(lm.uv)
-                lm_parts["score"].append(lm.score)
-                lm_parts["group"].append(lm.group.astype(object))
-                lm_parts["name"].append(lm.name.astype(object))
-                if measure is not None:
-                    fh = measure(lm, rink, prev_H, image_wh=(job.width, job.height))
-                    hm_nl[i], hm_ni[i] = fh.n_landmarks, fh.n_inliers
-                    hm_rmse[i], hm_reason[i] = fh.reproj_rmse_m, fh.reason
-                    if fh.H is not None:
-                        hm_H[i] = fh.H
-                        prev_H = fh.H
-                    hm_inl["frame"].append(np.full(len(fh.uv_px), idx, np.int64))
-                    hm_inl["uv"].append(fh.uv_px)
-                    hm_inl["xy"].append(fh.xy_m)
-                    hm_inl["names"].append(np.asarray(fh.names, dtype=object).reshape(-1))
-            if interframe is not None:
-                gray = _gray(img, scale)
-                if prev_gray is not None:
-                    mask = _person_mask(gray.shape[:2], d.xyxy, scale) if d is not None else None
-                    M = interframe(prev_gray, gray, mask)
-                    if M is not None:
-                        S = np.diag([scale, scale, 1.0])
-                        inter_H[idx - job.start] = np.linalg.inv(S) @ np.asarray(M, float) @ S
-                prev_gray = gray
+                    det["feat"].append(np.asarray(features_fn(img, d), dtype=np.float32).reshape(len(d), -1))
+        tick("features")
+        if lms is not None:
+            for idx, lm in zip(idxs, lms, strict=True):
+                lmk["frame"].append(np.full(len(lm), idx, np.int64))
+                lmk["uv"].append(lm.uv)
+                lmk["score"].append(lm.score)
+                lmk["group"].append(lm.group.astype(object))
+                lmk["name"].append(lm.name.astype(object))
+        if localize is not None and lms is not None and static_mask is not None:
+            grays = [_gray(img) for img in imgs]
+            masks = [static_mask(g.shape[:2], d.xyxy) for g, d in zip(grays, dets, strict=True)] \
+                if dets is not None else None
+            loc = localize(grays, lms, rink, image_wh=(job.width, job.height), masks=masks,
+                           prev_gray=prev_gray, prev_H=prev_H)
+            prev_gray, prev_H = loc.last_gray, loc.last_H
+            for idx, fh, M in zip(idxs, loc.measured, loc.interframe, strict=True):
+                i = idx - job.start
+                hm_nl[i], hm_ni[i], hm_rmse[i], hm_reason[i] = fh.n_landmarks, fh.n_inliers, fh.reproj_rmse_m, fh.reason
+                if fh.H is not None:
+                    hm_H[i] = fh.H
+                    inl["frame"].append(np.full(len(fh.uv_px), idx, np.int64))
+                    inl["uv"].append(fh.uv_px)
+                    inl["xy"].append(fh.xy_m)
+                    inl["names"].append(np.asarray(fh.names, dtype=object).reshape(-1))
+                if M is not None:
+                    inter_H[i] = M
+        tick("localize")
         batch.clear()
 
-    for idx, img in read_frames(job.video, FrameRange(first, job.stop)):
-        if idx < job.start:  # the frame before the chunk: only its image for registration
-            if interframe is not None:
-                prev_gray = _gray(img, scale)
+    tick("setup")
+    for idx, img in read_frames(job.video, FrameRange(max(0, job.start - 1), job.stop)):
+        if idx < job.start:  # the frame before the chunk: only its image, for registration
+            prev_gray = _gray(img) if localize is not None else None
             continue
         batch.append((idx, img))
-        if len(batch) >= 8:
+        if len(batch) >= cfg.batch_frames:
             flush()
     flush()
+    tick("decode")
 
     arrays: dict[str, npt.NDArray[Any]] = {
-        "frame": frames_idx,
-        "det_frame": _concat(det_parts["frame"], (), np.int64),
-        "det_xyxy": _concat(det_parts["xyxy"], (4,), np.float32),
-        "det_score": _concat(det_parts["score"], (), np.float32),
-        "det_class_id": _concat(det_parts["cid"], (), np.int32),
+        "frame": np.arange(job.start, job.stop, dtype=np.int64),
+        "det_frame": _concat(det["frame"], (), np.int64),
+        "det_xyxy": _concat(det["xyxy"], (4,), np.float32),
+        "det_score": _concat(det["score"], (), np.float32),
+        "det_class_id": _concat(det["cid"], (), np.int32),
         "class_names": np.asarray(class_names, dtype=str),
-        "feat": np.concatenate(det_parts["feat"]).astype(np.float32) if det_parts["feat"] else np.zeros((0, 0), np.float32),
-        "lm_frame": _concat(lm_parts["frame"], (), np.int64),
-        "lm_uv": _concat(lm_parts["uv"], (2,), np.float32),
-        "lm_score": _concat(lm_parts["score"], (), np.float32),
-        "lm_group": _concat(lm_parts["group"], (), object).astype(str),
-        "lm_name": _concat(lm_parts["name"], (), object).astype(str),
+        "feat": np.concatenate(det["feat"]).astype(np.float32) if det["feat"] else np.zeros((0, 0), np.float32),
+        "lm_frame": _concat(lmk["frame"], (), np.int64),
+        "lm_uv": _concat(lmk["uv"], (2,), np.float32),
+        "lm_score": _concat(lmk["score"], (), np.float32),
+        "lm_group": _concat(lmk["group"], (), object).astype(str),
+        "lm_name": _concat(lmk["name"], (), object).astype(str),
         "hm_H": hm_H,
         "hm_n_landmarks": hm_nl,
         "hm_n_inliers": hm_ni,
         "hm_rmse_m": hm_rmse,
         "hm_reason": hm_reason.astype(str),
-        "hm_in_frame": _concat(hm_inl["frame"], (), np.int64),
-        "hm_uv": _concat(hm_inl["uv"], (2,), np.float64),
-        "hm_xy": _concat(hm_inl["xy"], (2,), np.float64),
-        "hm_names": _concat(hm_inl["names"], (), object).astype(str),
+        "hm_in_frame": _concat(inl["frame"], (), np.int64),
+        "hm_uv": _concat(inl["uv"], (2,), np.float64),
+        "hm_xy": _concat(inl["xy"], (2,), np.float64),
+        "hm_names": _concat(inl["names"], (), object).astype(str),
         "inter_H": inter_H,
         "stages": np.asarray(sorted(s for s, fn in have.items() if fn is not None), dtype=str),
     }
     fail_point(f"chunk:{job.game_id}:{job.index}")
     with atomic_path(out) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)  # type: ignore[arg-type]
+    tick("save")
     return out
+
+
+class _Ticker:
+    """Adds the seconds since the previous call to ``timings[step]`` (no-op without timings)."""
+
+    def __init__(self, timings: dict[str, float] | None) -> None:
+        import time
+
+        self.timings, self._clock = timings, time.perf_counter
+        self.last = self._clock()
+
+    def __call__(self, step: str) -> None:
+        now = self._clock()
+        if self.timings is not None:
+            self.timings[step] = self.timings.get(step, 0.0) + now - self.last
+        self.last = now
 
 
 def _detector_options(options: Mapping[str, Any], job: ChunkJob) -> dict[str, Any]:

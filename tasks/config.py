@@ -51,14 +51,14 @@ class ChunkConfig:
     #: landmark detector backend; None: no landmarks (so no homographies)
     landmark_detector: str | None = "default"
     landmark_options: Mapping[str, Any] = field(default_factory=dict)
-    #: downscale factor for inter-frame registration (1.0 = full size)
-    registration_scale: float = 0.5
+    #: frames decoded and sent through the detectors together
+    batch_frames: int = 16
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.chunk_s) and self.chunk_s > 0):
             raise InvalidArgumentError("chunk.chunk_s", self.chunk_s, "a positive number of seconds")
-        if not 0 < self.registration_scale <= 1:
-            raise InvalidArgumentError("chunk.registration_scale", self.registration_scale, "(0, 1]")
+        if not 1 <= self.batch_frames <= 1024:
+            raise InvalidArgumentError("chunk.batch_frames", self.batch_frames, "an integer in [1, 1024]")
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,11 @@ View definitions read Parquet through paths *relative to the warehouse directory
 connection made here sets DuckDB's ``file_search_path`` to that directory, so the warehouse can
 be moved as a whole. (With the DuckDB CLI, start it inside the warehouse directory.)
 
+A model is a view unless its file has a ``-- materialized: table`` line (dbt's config, as a
+comment): then the refresh stores its result as a DuckDB table — a snapshot of the Parquet at
+refresh time, used for aggregates that would be too slow to recompute on every query (the
+per-track velocity summary under ``player_exposure``).
+
 A model file may use ``{{ source('<table>') }}``: it expands to a typed scan of that table's
 Parquet files (``read_parquet(..., hive_partitioning = true)``), or to an empty typed relation
 when the table has no files yet — so every view exists, with the declared columns, from the
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import os
 import re
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +40,8 @@ PARQUET_DIR = "parquet"
 SQL_DIR = Path(__file__).resolve().parents[1] / "warehouse" / "sql"
 
 _SOURCE_RE = re.compile(r"\{\{\s*source\(\s*'([a-z_]+)'\s*\)\s*\}\}")
+_MATERIALIZED_RE = re.compile(r"^--\s*materialized:\s*(\w+)\s*$", re.MULTILINE)
+MATERIALIZATIONS = ("view", "table")
 
 
 class WarehouseError(RinkflowError):
@@ -42,13 +50,18 @@ class WarehouseError(RinkflowError):
 
 @dataclass(frozen=True)
 class Model:
-    """One SQL model: view ``name`` defined by the select in ``sql`` (from ``path``)."""
+    """One SQL model: view (or table) ``name`` defined by the select in ``sql`` (from ``path``)."""
 
     name: str
     sql: str
     path: Path
+    materialized: str = "view"
 
     def __post_init__(self) -> None:
+        if self.materialized not in MATERIALIZATIONS:
+            raise WarehouseError(
+                f"model file {self.path}: materialized {self.materialized!r}; allowed: {list(MATERIALIZATIONS)}"
+            )
         if not re.match(r"^[a-z][a-z0-9_]*$", self.name):
             raise WarehouseError(f"model file {self.path}: name {self.name!r} must be snake_case")
         if not self.sql.strip():
@@ -63,7 +76,8 @@ def load_models(sql_dir: str | Path = SQL_DIR) -> list[Model]:
     models = []
     for p in sorted(d.glob("*.sql")):
         text = p.read_text().strip().rstrip(";").strip()
-        models.append(Model(p.stem, text, p))
+        mat = _MATERIALIZED_RE.search(text)
+        models.append(Model(p.stem, text, p, mat.group(1) if mat else "view"))
     return models
 
 
@@ -128,9 +142,8 @@ def refresh_warehouse(
     pdir = Path(parquet_dir) if parquet_dir is not None else wdir / PARQUET_DIR
     models = load_models(sql_dir)
     final = wdir / DB_FILE
-    partial = wdir / (DB_FILE + ".partial")
-    for stale in (partial, Path(str(partial) + ".wal")):
-        stale.unlink(missing_ok=True)
+    # a private name per refresh: two concurrent refreshes never write the same file
+    partial = wdir / f"{DB_FILE}.{os.getpid()}.{uuid.uuid4().hex[:8]}.partial"
     try:
         con = _connect(partial, wdir, read_only=False)
         try:
@@ -144,7 +157,8 @@ def refresh_warehouse(
                         m.sql,
                     )
                     try:
-                        con.sql(f"CREATE OR REPLACE VIEW {m.name} AS\n{body}")
+                        kind = "TABLE" if m.materialized == "table" else "VIEW"
+                        con.sql(f"CREATE OR REPLACE {kind} {m.name} AS\n{body}")
                     except duckdb.Error as exc:
                         errors[m.name] = str(exc).splitlines()[0]
                         left.append(m)
@@ -208,12 +222,15 @@ def run_query(warehouse_dir: str | Path, sql: str, *, read_only: bool = True) ->
         con.close()
 
 
-def list_views(warehouse_dir: str | Path) -> list[str]:
-    """Names of the views in the warehouse, sorted."""
+def list_relations(warehouse_dir: str | Path) -> dict[str, str]:
+    """Name → ``view`` or ``table`` for every model in the warehouse."""
     tbl = run_query(
-        warehouse_dir, "SELECT view_name FROM duckdb_views() WHERE NOT internal ORDER BY view_name"
+        warehouse_dir,
+        "SELECT view_name AS name, 'view' AS kind FROM duckdb_views() WHERE NOT internal "
+        "UNION ALL SELECT table_name, 'table' FROM duckdb_tables() WHERE NOT internal "
+        "ORDER BY name",
     )
-    return [str(v) for v in tbl.column("view_name").to_pylist()]
+    return {str(r["name"]): str(r["kind"]) for r in tbl.to_pylist()}
 
 
 def declared_sql_type(column: str) -> str:

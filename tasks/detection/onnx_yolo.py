@@ -253,8 +253,8 @@ class OnnxYoloLandmarkDetector:
             xyxy, score, gid = xyxy[keep], score[keep], gid[keep]
             idx = class_aware_nms(xyxy, score, gid, self.nms_iou)
             xyxy, score, gid = xyxy[idx], score[idx], gid[idx]
-            # box corners are pixel edges; pixel-centre coordinate of the centre is edge − 0.5
-            uv = np.stack([(xyxy[:, 0] + xyxy[:, 2]) / 2 - 0.5, (xyxy[:, 1] + xyxy[:, 3]) / 2 - 0.5], axis=1)
+            # box corners are pixel edges: the centre in continuous pixel coordinates (as the oracle)
+            uv = np.stack([(xyxy[:, 0] + xyxy[:, 2]) / 2, (xyxy[:, 1] + xyxy[:, 3]) / 2], axis=1)
             groups = np.asarray(LANDMARK_GROUPS)[gid] if len(gid) else np.zeros(0, dtype=str)
             out.append(LandmarkDetections(uv.astype(np.float32), score, groups))
         return out

@@ -192,21 +192,25 @@ def decode_persons(
 def decode_landmarks(
     heat: npt.NDArray[np.float32], reg: npt.NDArray[np.float32], sx: float, sy: float, cfg: DecodeConfig
 ) -> LandmarkDetections:
-    """One frame: peak-masked heat (G, h, w), reg (2, h, w) → points in original pixel centres."""
+    """One frame: peak-masked heat (G, h, w), reg (2, h, w) → points in original pixels.
+
+    Continuous pixel coordinates (pixel c spans [c, c+1), the oracle's convention)."""
     g, iy, ix = np.nonzero(heat > cfg.landmark_threshold)
     if len(g) == 0:
         return LandmarkDetections.empty()
     score = heat[g, iy, ix]
     order = np.argsort(-score, kind="stable")[: cfg.max_landmarks]
     g, iy, ix, score = g[order], iy[order], ix[order], score[order]
-    u = (ix + reg[0, iy, ix]) * STRIDE / sx - 0.5
-    v = (iy + reg[1, iy, ix]) * STRIDE / sy - 0.5
+    u = (ix + reg[0, iy, ix]) * STRIDE / sx
+    v = (iy + reg[1, iy, ix]) * STRIDE / sy
     groups = np.asarray(LANDMARK_GROUPS)[g]
     return LandmarkDetections(np.stack([u, v], axis=1), score, groups)
 
 
 _CACHE: dict[tuple[str, str, int | None], tuple[_Runner, dict[str, Any]]] = {}
 _CACHE_LOCK = threading.Lock()
+#: id(runner) → (key of the last frames, persons, landmarks): see RinkNetDetector.detect_all
+_MEMO: dict[int, tuple[Any, list[Detections], list[LandmarkDetections]]] = {}
 
 
 def _load_runner(model_dir: Path, backend: str, num_threads: int | None) -> tuple[_Runner, dict[str, Any]]:
@@ -273,8 +277,25 @@ class RinkNetDetector:
         return out, scales
 
     def detect_all(self, frames: Sequence[Frame]) -> tuple[list[Detections], list[LandmarkDetections]]:
-        """Persons and landmarks of each frame from one forward pass per batch."""
+        """Persons and landmarks of each frame from one forward pass per batch.
+
+        The last result is remembered per loaded model, so a person detector and a landmark
+        detector called one after the other on the same frames (as the pipeline does) share
+        one forward pass.
+        """
         frames = validate_frames(frames)
+        key = (
+            self.decode,
+            tuple((id(f), f.shape, hashlib.blake2b(f[::47, ::53].tobytes(), digest_size=8).digest()) for f in frames),
+        )
+        memo = _MEMO.get(id(self.runner))
+        if memo is not None and memo[0] == key:
+            return list(memo[1]), list(memo[2])
+        persons, lms = self._run(frames)
+        _MEMO[id(self.runner)] = (key, persons, lms)
+        return list(persons), list(lms)
+
+    def _run(self, frames: list[Frame]) -> tuple[list[Detections], list[LandmarkDetections]]:
         persons: list[Detections] = []
         lms: list[LandmarkDetections] = []
         for b0 in range(0, len(frames), self.batch_size):

@@ -46,7 +46,7 @@ class RinkNetConfig:
     input_w: int = 640
     input_h: int = 352
     widths: tuple[int, int, int, int] = (24, 48, 80, 128)
-    head: int = 48
+    head: int = 32
     n_person: int = len(PERSON_CLASSES)
     n_landmark: int = len(LANDMARK_GROUPS)
 
@@ -77,6 +77,14 @@ def _cba(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
     )
 
 
+def _dws(c: int) -> nn.Sequential:
+    """Depthwise-separable 3×3 block (the stride-4 heads are most of the cost)."""
+    return nn.Sequential(
+        nn.Conv2d(c, c, 3, 1, 1, groups=c, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True),
+        nn.Conv2d(c, c, 1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True),
+    )
+
+
 class RinkNet(nn.Module):
     """Backbone + person head + landmark head; see the module docstring for shapes."""
 
@@ -94,8 +102,8 @@ class RinkNet(nn.Module):
         self.lat8 = nn.Conv2d(w8, h, 1)
         self.lat4 = nn.Conv2d(w4, h, 1)
         self.fuse = _cba(h, h)
-        self.person = nn.Sequential(_cba(h, h), nn.Conv2d(h, cfg.n_person + 4, 1))
-        self.landmark = nn.Sequential(_cba(h, h), nn.Conv2d(h, cfg.n_landmark + 2, 1))
+        self.person = nn.Sequential(_dws(h), nn.Conv2d(h, cfg.n_person + 4, 1))
+        self.landmark = nn.Sequential(_dws(h), nn.Conv2d(h, cfg.n_landmark + 2, 1))
         # CenterNet prior: heatmap logits start near sigmoid = 0.01
         for head_seq, n in ((self.person, cfg.n_person), (self.landmark, cfg.n_landmark)):
             last = head_seq[-1]
@@ -176,7 +184,7 @@ def encode_targets(
     """Dense training targets for one image, in network-input pixel coordinates.
 
     boxes_xyxy: (N, 4) boxes; box_class: (N,) int; box_ignore: (N,) bool (region neither
-    positive nor negative); points_uv: (M, 2) visible landmarks (pixel-centre coordinates);
+    positive nor negative); points_uv: (M, 2) visible landmarks (continuous pixel coordinates, as the oracle);
     point_group: (M,) int. Returns float32 maps at stride 4: ``p_heat`` (P, h, w), ``p_weight``
     (h, w) (0 inside ignored boxes), ``p_reg`` (4, h, w), ``p_mask`` (h, w), ``l_heat`` (G, h, w),
     ``l_reg`` (2, h, w), ``l_mask`` (h, w).
@@ -212,8 +220,8 @@ def encode_targets(
     pts = np.asarray(points_uv, np.float64).reshape(-1, 2)
     grp = np.asarray(point_group, np.int64).reshape(-1)
     for (u, v), g in zip(pts, grp, strict=True):
-        # pixel-centre coordinates → continuous grid coordinates (cell ix spans [ix, ix+1))
-        cx, cy = (u + 0.5) / STRIDE, (v + 0.5) / STRIDE
+        # continuous pixel coordinates (pixel c spans [c, c+1)) → grid (cell ix spans [ix, ix+1))
+        cx, cy = u / STRIDE, v / STRIDE
         if not (0 <= cx < w and 0 <= cy < h):
             continue
         _gaussian_patch(l_heat[g], cx, cy, landmark_sigma, landmark_sigma)

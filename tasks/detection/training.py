@@ -28,7 +28,7 @@ from tasks.errors import InvalidArgumentError, ModelError
 from tasks.rink import LANDMARK_GROUPS
 
 #: a training sample: image (H, W, 3) uint8 at network-input size, boxes (N, 4) in its pixels,
-#: box class (N,), box ignore (N,) bool, landmarks (M, 2) pixel centres, landmark group (M,)
+#: box class (N,), box ignore (N,) bool, landmarks (M, 2) continuous pixels, landmark group (M,)
 Sample = tuple[
     npt.NDArray[np.uint8],
     npt.NDArray[np.float32],
@@ -155,48 +155,57 @@ def cache_from_samples(samples: Iterable[tuple[Sample, dict[str, Any]]]) -> Samp
 
 
 def augment(sample: Sample, cfg: TrainConfig, rng: np.random.Generator) -> Sample:
-    """Scale jitter + random crop (cfg.crop_w × crop_h) + flip + colour/blur/noise jitter."""
+    """Scale jitter + random crop (cfg.crop_w × crop_h) + flip as one affine warp, then
+    colour (per-channel LUT), blur and noise jitter. Labels follow exactly (continuous pixels)."""
     img, boxes, cls, ign, pts, grp = sample
     s = float(np.exp(rng.uniform(np.log(cfg.scale_min), np.log(cfg.scale_max))))
     H, W = img.shape[:2]
-    nw, nh = max(cfg.crop_w, round(W * s)), max(cfg.crop_h, round(H * s))
+    cw, ch = cfg.crop_w, cfg.crop_h
+    nw, nh = max(cw, round(W * s)), max(ch, round(H * s))
     sx, sy = nw / W, nh / H
-    im = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR if s > 1 else cv2.INTER_AREA)
-    x0 = int(rng.integers(0, nw - cfg.crop_w + 1))
-    y0 = int(rng.integers(0, nh - cfg.crop_h + 1))
-    im = im[y0 : y0 + cfg.crop_h, x0 : x0 + cfg.crop_w]
-    bx = boxes.astype(np.float32).copy()
+    x0 = float(rng.integers(0, nw - cw + 1))
+    y0 = float(rng.integers(0, nh - ch + 1))
+    flip = bool(rng.random() < 0.5)
+    # continuous coordinates: u' = u·sx − x0 (flipped: cw − u'); warpAffine works on pixel
+    # centres (u − 0.5), hence the half-pixel terms
+    if flip:
+        M = np.array([[-sx, 0.0, cw - 0.5 - (0.5 * sx - x0)], [0.0, sy, 0.5 * sy - 0.5 - y0]])
+    else:
+        M = np.array([[sx, 0.0, 0.5 * sx - 0.5 - x0], [0.0, sy, 0.5 * sy - 0.5 - y0]])
+    im = cv2.warpAffine(img, M, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    bx = boxes.astype(np.float64).copy()
     bx[:, [0, 2]] = bx[:, [0, 2]] * sx - x0
     bx[:, [1, 3]] = bx[:, [1, 3]] * sy - y0
-    full_h = bx[:, 3] - bx[:, 1]
-    full_w = bx[:, 2] - bx[:, 0]
-    clipped = bx.copy()
-    clipped[:, [0, 2]] = clipped[:, [0, 2]].clip(0, cfg.crop_w)
-    clipped[:, [1, 3]] = clipped[:, [1, 3]].clip(0, cfg.crop_h)
-    area_keep = ((clipped[:, 2] - clipped[:, 0]) * (clipped[:, 3] - clipped[:, 1])) / np.maximum(full_w * full_h, 1e-6)
+    if flip:
+        bx[:, [0, 2]] = cw - bx[:, [2, 0]]
+    full_area = np.maximum((bx[:, 2] - bx[:, 0]) * (bx[:, 3] - bx[:, 1]), 1e-6)
+    bx[:, [0, 2]] = bx[:, [0, 2]].clip(0, cw)
+    bx[:, [1, 3]] = bx[:, [1, 3]].clip(0, ch)
+    area_keep = (bx[:, 2] - bx[:, 0]) * (bx[:, 3] - bx[:, 1]) / full_area
     inside = area_keep > 0.0
-    ign2 = ign.copy() | (area_keep < 0.4)
-    bx, cls2, ign2 = clipped[inside], cls[inside], ign2[inside]
-    p = pts.astype(np.float32).copy()
-    # pixel-centre coordinates: u' = (u + 0.5) * s - 0.5
-    p[:, 0] = (p[:, 0] + 0.5) * sx - 0.5 - x0
-    p[:, 1] = (p[:, 1] + 0.5) * sy - 0.5 - y0
-    ok = (p[:, 0] >= -0.5) & (p[:, 0] < cfg.crop_w - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] < cfg.crop_h - 0.5)
-    p, grp2 = p[ok], grp[ok]
-    if rng.random() < 0.5:
-        im = im[:, ::-1]
-        bx = bx[:, [2, 1, 0, 3]] * np.array([-1, 1, -1, 1], np.float32) + np.array([cfg.crop_w, 0, cfg.crop_w, 0], np.float32)
-        p[:, 0] = cfg.crop_w - 1 - p[:, 0]
-    f: npt.NDArray[Any] = im.astype(np.float32)
-    f = f * rng.uniform(0.7, 1.3) + rng.uniform(-25, 25)  # contrast, brightness
-    f = f * rng.uniform(0.88, 1.12, size=3)[None, None, :]  # colour cast
+    ign2 = (ign | (area_keep < 0.4))[inside]
+    bx2, cls2 = bx[inside].astype(np.float32), cls[inside]
+    p = pts.astype(np.float64).copy()
+    p[:, 0] = p[:, 0] * sx - x0
+    p[:, 1] = p[:, 1] * sy - y0
+    if flip:
+        p[:, 0] = cw - p[:, 0]
+    ok = (p[:, 0] >= 0) & (p[:, 0] < cw) & (p[:, 1] >= 0) & (p[:, 1] < ch)
+    p2, grp2 = p[ok].astype(np.float32), grp[ok]
+    contrast = rng.uniform(0.7, 1.3)
+    bright = rng.uniform(-25, 25)
+    cast = rng.uniform(0.88, 1.12, size=3)
+    lut = np.clip(np.arange(256, dtype=np.float64)[:, None] * contrast * cast[None, :] + bright, 0, 255)
+    im = cv2.LUT(im, lut.astype(np.uint8).reshape(256, 1, 3))
     if rng.random() < 0.3:
         k = int(rng.choice([3, 5]))
-        f = cv2.GaussianBlur(f, (k, k), 0)
+        im = cv2.GaussianBlur(im, (k, k), 0)
     if rng.random() < 0.5:
-        f = f + rng.normal(0, rng.uniform(1, 8), size=f.shape).astype(np.float32)
-    im = np.clip(f, 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(im), bx, cls2, ign2, p, grp2
+        noise = np.empty(im.shape, np.int16)
+        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+        cv2.randn(noise, np.zeros(3), np.full(3, rng.uniform(1, 8)))
+        im = np.clip(im.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(im), bx2, cls2, ign2, p2, grp2
 
 
 # --- model files -----------------------------------------------------------------------------
@@ -242,8 +251,11 @@ def train(
     cfg: TrainConfig,
     net: Any = None,
     progress: Callable[[str], None] | None = None,
+    checkpoint: Path | None = None,
+    checkpoint_every: int = 500,
 ) -> tuple[Any, dict[str, Any]]:
-    """Fit RinkNet on ``cache`` for ``cfg.steps`` (or until ``cfg.max_minutes``).
+    """Fit RinkNet on ``cache`` for ``cfg.steps`` (or until ``cfg.max_minutes``); every
+    ``checkpoint_every`` steps the weights go to ``checkpoint`` (safetensors) when given.
 
     Returns the trained module (eval mode) and a log dict (loss history, time, steps done).
     """
@@ -260,15 +272,22 @@ def train(
     n_p, n_l = net.config.n_person, net.config.n_landmark
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     warm = min(100, cfg.steps // 10 + 1)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt,
-        lambda i: min(1.0, (i + 1) / warm) * 0.5 * (1 + np.cos(np.pi * min(i, cfg.steps) / cfg.steps)),
-    )
     t0 = time.perf_counter()
     history: list[dict[str, float]] = []
     running: dict[str, float] = {}
     step = 0
     for step in range(1, cfg.steps + 1):
+        # cosine schedule over whichever budget runs out first, steps or minutes, so a run cut
+        # short by the time limit still anneals (the step count then depends on the machine)
+        progress_frac = max((step - 1) / cfg.steps, (time.perf_counter() - t0) / 60 / cfg.max_minutes)
+        if progress_frac >= 1.0:
+            if progress:
+                progress(f"stopping before step {step}: max_minutes={cfg.max_minutes} reached")
+            step -= 1
+            break
+        lr = cfg.lr * min(1.0, step / warm) * 0.5 * (1 + np.cos(np.pi * progress_frac))
+        for group in opt.param_groups:
+            group["lr"] = lr
         idx = rng.integers(0, len(cache), size=cfg.batch_size)
         imgs, targets = [], []
         for i in idx:
@@ -283,20 +302,151 @@ def train(
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
         opt.step()
-        sched.step()
         for k, v in parts.items():
             running[k] = running.get(k, 0.0) + v
         if step % cfg.log_every == 0 or step == cfg.steps:
             n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
-            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, **{k: v / n for k, v in running.items()}}
+            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, "lr": lr, **{k: v / n for k, v in running.items()}}
             history.append(rec)
             running = {}
             if progress:
-                progress(" ".join(f"{k}={v:.3f}" for k, v in rec.items()))
-        if (time.perf_counter() - t0) / 60 > cfg.max_minutes:
-            if progress:
-                progress(f"stopping at step {step}: max_minutes={cfg.max_minutes} reached")
-            break
+                progress(" ".join(f"{k}={v:.3g}" for k, v in rec.items()))
+        if checkpoint is not None and step % checkpoint_every == 0:
+            from safetensors.torch import save_file
+
+            save_file({k: v.detach().contiguous() for k, v in net.state_dict().items()}, str(checkpoint))
     net.eval()
     log = {"steps_done": step, "train_minutes": (time.perf_counter() - t0) / 60, "history": history, "train_config": asdict(cfg)}
     return net, log
+
+
+# --- oracle data -----------------------------------------------------------------------------
+
+#: true boxes less visible than this (share of body pixels) are "don't care" in training and evaluation
+MIN_VISIBILITY = 0.3
+#: true boxes shorter than this many pixels at 720p are "don't care"
+MIN_HEIGHT_PX_720 = 10.0
+
+
+def truth_labels(ft: Any, sx: float, sy: float) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.bool_], npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+    """Labels of one oracle ``FrameTruth`` scaled by (sx, sy): boxes (N, 4), class (N,),
+    ignore (N,), visible landmarks (M, 2) and their group ids (M,)."""
+    keep = np.asarray(ft.in_frame, bool) & np.isfinite(np.asarray(ft.xyxy, np.float64)).all(axis=1)
+    xyxy = np.asarray(ft.xyxy, np.float64)[keep]
+    lookup = {n: i for i, n in enumerate(PERSON_CLASSES)}
+    cls = np.array([lookup[str(n)] for n in np.asarray(ft.class_name)[keep]], np.int64)
+    h720 = (xyxy[:, 3] - xyxy[:, 1]) * 720.0 / ft.camera.height_px
+    ignore = (np.asarray(ft.visibility, np.float64)[keep] < MIN_VISIBILITY) | (h720 < MIN_HEIGHT_PX_720)
+    boxes = (xyxy * np.array([sx, sy, sx, sy])).astype(np.float32)
+    vis = np.asarray(ft.lm_visible, bool)
+    pts = (np.asarray(ft.lm_uv, np.float64)[vis] * np.array([sx, sy])).astype(np.float32)
+    gl = {g: i for i, g in enumerate(LANDMARK_GROUPS)}
+    grp = np.array([gl[str(g)] for g in np.asarray(ft.lm_group)[vis]], np.int64)
+    return boxes, cls, ignore, pts, grp
+
+
+def training_configs(n_clips: int, seed0: int = 1, n_frames: int = 120) -> list[Any]:
+    """Varied oracle clips for training: camera modes cycled fixed/panning/zoom/zoom-or-panning,
+    every 7th clip the study3 scenario, every 10th at 1920×1080; the rest drawn by
+    :func:`tasks.synth.config.randomize` from the seed."""
+    from tasks.synth.config import randomize
+
+    modes = ("fixed", "panning", "zoom", "zoom", "panning", "fixed", "zoom")
+    out = []
+    for i in range(n_clips):
+        seed = seed0 + i
+        kw: dict[str, Any] = {"camera": modes[i % len(modes)]}
+        if i % 10 == 9:
+            kw.update(width=1920, height=1080)
+        scenario = "study3" if i % 7 == 6 else "game"
+        out.append(randomize(seed, scenario=scenario, n_frames=n_frames, **kw))
+    return out
+
+
+def render_samples(
+    configs: Iterable[Any],
+    frames_per_clip: int,
+    input_wh: tuple[int, int],
+    progress: Callable[[str], None] | None = None,
+) -> Iterable[tuple[Sample, dict[str, Any]]]:
+    """Render ``frames_per_clip`` evenly spread frames of each clip, resized to ``input_wh``."""
+    from tasks.synth.clip import PreparedClip
+
+    W, H = input_wh
+    for ci, cfg in enumerate(configs):
+        clip = PreparedClip(cfg)
+        ks = np.linspace(0, cfg.n_frames - 1, frames_per_clip).round().astype(int)
+        for k in sorted(set(ks.tolist())):
+            img, ft = clip.render(int(k), cfg.jpeg_quality)
+            sx, sy = W / img.shape[1], H / img.shape[0]
+            small = np.asarray(cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA), np.uint8)
+            boxes, cls, ign, pts, grp = truth_labels(ft, sx, sy)
+            yield (small, boxes, cls, ign, pts, grp), {"clip_id": cfg.clip_id, "camera": cfg.camera, "frame": int(k)}
+        if progress:
+            progress(f"rendered clip {ci + 1}: {cfg.clip_id}")
+
+
+def build_cache(
+    path: Path,
+    n_clips: int,
+    frames_per_clip: int,
+    input_wh: tuple[int, int] = (640, 352),
+    seed0: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> SampleCache:
+    """Render the training set once and store it at ``path`` (reused when present and matching)."""
+    meta = {"n_clips": n_clips, "frames_per_clip": frames_per_clip, "input_wh": list(input_wh), "seed0": seed0}
+    if path.is_file():
+        cache = load_cache(path)
+        if cache.info and cache.info[0].get("cache_meta") == meta:
+            if progress:
+                progress(f"reusing training cache {path} ({len(cache)} frames)")
+            return cache
+    cache = cache_from_samples(render_samples(training_configs(n_clips, seed0), frames_per_clip, input_wh, progress))
+    cache.info[0]["cache_meta"] = meta
+    save_cache(cache, path)
+    return cache
+
+
+def model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
+    """``models/MODEL_CARD.md`` text from a manifest (checksums, command, config) plus figures."""
+    tr = manifest.get("training", {})
+    cfg = manifest["config"]
+    lines = [
+        "# RinkNet — rinkflow's default person + landmark detector",
+        "",
+        "One small CNN (strides 4–32, top-down fusion to stride 4) with a CenterNet-style person head",
+        f"({len(manifest.get('person_classes', []))} classes: {', '.join(manifest.get('person_classes', []))})",
+        f"and a keypoint head for the {len(manifest.get('landmark_groups', []))} landmark groups of `tasks.rink.LANDMARK_GROUPS`.",
+        f"Input: the frame resized to {cfg['input_w']}×{cfg['input_h']} (any source size); output stride 4.",
+        "Trained only on frames rendered by the rinkflow oracle (`tasks.synth`), never on real footage:",
+        "expect a domain gap on real broadcasts (use the `onnx_yolo` backend with real weights there).",
+        "",
+        "## Files and checksums (verified on every load)",
+        "",
+        "| file | sha256 |",
+        "|---|---|",
+        *[f"| `{n}` | `{h}` |" for n, h in manifest["sha256"].items()],
+        "| `rinknet.json` | manifest: config, checksums, training log |",
+        "",
+        "## Reproduce",
+        "",
+        "```",
+        str(tr.get("command", "rinkflow train")),
+        "```",
+        "",
+        f"Data: {tr.get('data', {})}. Rendering took {tr.get('render_minutes', float('nan')):.1f} min "
+        f"(0 when the cache was reused); training {tr.get('train_minutes', float('nan')):.1f} min for "
+        f"{tr.get('steps_done', '?')} steps on this 2-core CPU shared with other jobs. The cosine schedule runs "
+        "over whichever budget ends first (steps or `--max-minutes`), so on a faster machine the same "
+        "command runs more steps.",
+        "",
+        f"Architecture: `{json.dumps(cfg)}`",
+        "",
+        f"Training config: `{json.dumps(tr.get('train_config', {}))}`",
+        "",
+        f"Final losses: `{json.dumps({k: round(v, 4) for k, v in tr.get('final_losses', {}).items()})}`",
+    ]
+    if figures_md:
+        lines += ["", "## Measured (held-out oracle clips)", "", figures_md]
+    return "\n".join(lines) + "\n"

@@ -50,6 +50,7 @@ def localize_chunk(
     measure_config: MeasureConfig = MeasureConfig(),
     interframe_config: InterframeConfig = InterframeConfig(),
     max_carry_frames: int = 300,
+    cold_start_every: int = 15,
 ) -> ChunkLocalisation:
     """Measure every frame of a chunk and register consecutive frames.
 
@@ -61,7 +62,13 @@ def localize_chunk(
         prev_gray / prev_H: the previous chunk's last frame and homography, when known.
         max_carry_frames: a homography carried through registration without a new measurement
             stops serving as identity prior after this many frames.
+        cold_start_every: while a carried prior exists, a frame whose prior-based fit fails
+            tries a cold start only every this many frames.
     """
+    if cold_start_every < 1 or max_carry_frames < 1:
+        raise LocalisationError(
+            f"localize_chunk: cold_start_every and max_carry_frames must be >= 1, got {cold_start_every}, {max_carry_frames}"
+        )
     if masks is not None and len(masks) != len(landmarks):
         raise LocalisationError(f"localize_chunk: masks ({len(masks)}) and landmarks ({len(landmarks)}) differ in length")
     measured: list[FrameHomography] = []
@@ -75,9 +82,13 @@ def localize_chunk(
         if i >= len(landmarks):
             raise LocalisationError(f"localize_chunk: more frames than landmark lists ({len(landmarks)})")
         g = np.asarray(gray)
-        M = interframe(last_gray, g, prev_mask, config=interframe_config) if last_gray is not None else None
+        M = (
+            interframe(last_gray, g, prev_mask, guess=inter[-1] if inter else None, config=interframe_config)
+            if last_gray is not None
+            else None
+        )
         inter.append(M)
-        if carried is not None:
+        if carried is not None and last_gray is not None:
             if M is not None:
                 c = carried @ np.linalg.inv(M)
                 carried = c / c[2, 2]
@@ -86,7 +97,11 @@ def localize_chunk(
                 carried, age = None, 0  # a cut or failed registration: the prior is stale
         if carried is not None and age > max_carry_frames:
             carried, age = None, 0
-        res = measure_frame(landmarks[i], rink, carried, image_wh=image_wh, prior=prior, config=measure_config)
+        # with a carried prior, retry the (costly) cold start only now and then
+        cold = carried is None or age % cold_start_every == 0
+        res = measure_frame(
+            landmarks[i], rink, carried, image_wh=image_wh, prior=prior, config=measure_config, allow_cold_start=cold
+        )
         measured.append(res)
         if res.H is not None:
             carried, age = res.H, 0

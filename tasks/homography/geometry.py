@@ -213,9 +213,14 @@ def compose(pose: CameraPose, image_wh: tuple[int, int]) -> FloatArray:
     return H / H[2, 2]
 
 
+def orientation_area(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """Twice the signed area of triangles (a, b, c), each (..., 2)."""
+    return np.asarray((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+
+
 def orientation_sign(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
     """Sign of the signed area of triangles (a, b, c), each (..., 2)."""
-    return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+    return np.sign(orientation_area(a, b, c))
 
 
 def spread_ratio(pts: npt.ArrayLike) -> float:

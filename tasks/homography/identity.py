@@ -19,6 +19,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
@@ -28,6 +29,7 @@ from tasks.homography.geometry import (
     apply_h_w,
     decompose_batch,
     fit_h4_batch,
+    orientation_area,
     orientation_sign,
     plausible_batch,
 )
@@ -47,18 +49,22 @@ class IdentityConfig:
         score_px: inlier distance when scoring cold-start hypotheses.
         max_quads: detection quadruples tried at cold start.
         max_hypotheses: instance assignments enumerated per quadruple (larger ones are skipped).
+        max_total_hypotheses: budget over all quadruples of one cold start (bounds its time).
         min_margin: a cold-start winner must explain this many more detections than any
             different runner-up, else the frame is left unresolved.
         min_explained: ... and at least this share of all detections.
+        min_support: ... and this many beyond the 4 points that made it.
     """
 
     gate_px: float = 40.0
     ambiguity_ratio: float = 1.6
     score_px: float = 12.0
     max_quads: int = 40
-    max_hypotheses: int = 1_100_000
+    max_hypotheses: int = 300_000
+    max_total_hypotheses: int = 1_000_000
     min_margin: float = 1.0
     min_explained: float = 0.45
+    min_support: float = 1.5
 
     def __post_init__(self) -> None:
         if not (self.gate_px > 0 and self.score_px > 0 and self.ambiguity_ratio >= 1):
@@ -236,6 +242,38 @@ def _plausible_hypotheses(
     return H_r2i[plausible_batch(params, rink, prior, image_wh[0])]
 
 
+_REFINE_TOP = 6
+
+
+def _refine_hypothesis(
+    H_r2i: FloatArray, score: float, dets: LandmarkDetections, uv: FloatArray, cands: list[npt.NDArray[np.intp]],
+    cat_xy: FloatArray, rink: RinkTemplate, image_wh: tuple[int, int], prior: CameraPrior, config: IdentityConfig,
+    tau: float,
+) -> tuple[FloatArray, float]:
+    """Re-assign all detections under a hypothesis and refit (twice); keep it if it scores higher."""
+    W = image_wh[0]
+    loose = IdentityConfig(gate_px=config.score_px * 3.0, ambiguity_ratio=config.ambiguity_ratio)
+    best_H, best_s = H_r2i, score
+    H = H_r2i
+    for _ in range(2):
+        assignment = assign_with_prior(dets, rink, np.linalg.inv(H), loose, W)
+        sel = np.flatnonzero(assignment >= 0)
+        if len(sel) < 5:
+            break
+        Hcv, _ = cv2.findHomography(cat_xy[assignment[sel]], uv[sel], cv2.RANSAC, tau * 0.5)
+        if Hcv is None or not np.isfinite(Hcv).all():
+            break
+        Hn = np.asarray(Hcv, dtype=np.float64)
+        params = decompose_batch(Hn[None], image_wh, cat_xy[assignment[sel]].mean(axis=0)[None])
+        if not plausible_batch(params, rink, prior, W)[0]:
+            break
+        sn = float(_score_hypotheses(Hn[None], uv, cands, cat_xy, tau)[0])
+        H = Hn
+        if sn > best_s:
+            best_H, best_s = Hn, sn
+    return best_H, best_s
+
+
 def cold_start(
     dets: LandmarkDetections, rink: RinkTemplate, image_wh: tuple[int, int], prior: CameraPrior, config: IdentityConfig
 ) -> ColdStartResult:
@@ -256,7 +294,7 @@ def cold_start(
     for q4 in itertools.combinations(order.tolist(), 4):
         q: tuple[int, ...] = tuple(q4)
         pts = uv[list(q)]
-        tri = [abs(float(np.cross(pts[b] - pts[a], pts[c] - pts[a]))) / 2 for a, b, c in itertools.combinations(range(4), 3)]
+        tri = [abs(float(orientation_area(pts[a], pts[b], pts[c]))) / 2 for a, b, c in itertools.combinations(range(4), 3)]
         min_area = min(tri) / (W * W)
         if min_area < 2e-4:
             continue
@@ -267,7 +305,11 @@ def cold_start(
     quads.sort()
     all_H: list[FloatArray] = []
     all_s: list[FloatArray] = []
+    spent = 0
     for n_done, (_, q) in enumerate(quads[: config.max_quads], start=1):
+        spent += math.prod(len(cands[i]) for i in q)
+        if spent > config.max_total_hypotheses and n_done > 1:
+            break
         U = uv[list(q)]
         for grids in _instance_grids([cands[i] for i in q], _BATCH):
             Hk = _plausible_hypotheses(grids, U, cat.xy, rink, image_wh, prior)
@@ -280,21 +322,29 @@ def cold_start(
         return ColdStartResult(none, None, 0.0, 0.0, "no plausible camera hypothesis")
     Hs = np.concatenate(all_H)
     ss = np.concatenate(all_s)
-    top = int(np.argmax(ss))
-    best_H = Hs[top]
-    best_score = float(ss[top])
-    # runner-up: best hypothesis that places the image centre elsewhere on the ice (> 2 m)
-    centre = np.array([image_wh[0] / 2.0, image_wh[1] * 0.75, 1.0])
-    try:
-        inv_all = np.linalg.inv(Hs)
-    except np.linalg.LinAlgError:
-        inv_all = np.linalg.pinv(Hs)
-    g = inv_all @ centre
+    # the image point (centre, lower half) on the ice under each hypothesis: tells poses apart
+    probe = np.array([image_wh[0] / 2.0, image_wh[1] * 0.75, 1.0])
+    g = np.linalg.pinv(Hs) @ probe
     with np.errstate(divide="ignore", invalid="ignore"):
         gxy = g[:, :2] / g[:, 2:3]
-    far = ~(np.linalg.norm(gxy - gxy[top], axis=1) < 2.0)
-    runner = float(ss[far].max()) if far.any() else 0.0
-    if best_score < max(4.0, config.min_explained * n) - 1e-9:
+    # refine the best few distinct hypotheses (exact 4-point fits extrapolate noise badly)
+    picked: list[int] = []
+    for k in np.argsort(-ss).tolist():
+        if len(picked) >= _REFINE_TOP:
+            break
+        if all(not (np.linalg.norm(gxy[k] - gxy[j]) < 2.0) for j in picked):
+            picked.append(k)
+    refined: list[tuple[float, FloatArray, FloatArray]] = []
+    for k in picked:
+        Hr, sc = _refine_hypothesis(Hs[k], float(ss[k]), dets, uv, cands, cat.xy, rink, image_wh, prior, config, tau)
+        gk = np.linalg.pinv(Hr) @ probe
+        refined.append((sc, Hr, gk[:2] / gk[2]))
+    refined.sort(key=lambda r: -r[0])
+    best_score, best_H, best_g = refined[0]
+    others = [r[0] for r in refined[1:] if not (np.linalg.norm(r[2] - best_g) < 2.0)]
+    runner = max(others) if others else 0.0
+    # a 4-point hypothesis always explains its own 4 points: demand support beyond them
+    if best_score < max(4.0 + config.min_support, config.min_explained * n) - 1e-9:
         return ColdStartResult(
             none, None, best_score, runner, f"no hypothesis explains enough landmarks: best {best_score:.1f} of {n}"
         )
@@ -302,7 +352,7 @@ def cold_start(
         return ColdStartResult(
             none, None, best_score, runner, f"ambiguous cold start: best explains {best_score:.1f}, runner-up {runner:.1f}"
         )
-    H_i2r = np.linalg.inv(best_H)
+    H_i2r = np.asarray(np.linalg.inv(best_H), dtype=np.float64)
     H_i2r /= H_i2r[2, 2]
     assignment = assign_with_prior(dets, rink, H_i2r, IdentityConfig(gate_px=config.score_px * 1.5, ambiguity_ratio=config.ambiguity_ratio), W)
     return ColdStartResult(assignment, H_i2r, best_score, runner, "")

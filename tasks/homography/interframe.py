@@ -41,7 +41,7 @@ class InterframeConfig:
     min_inlier_share: float = 0.5
     fb_max_px: float = 0.7
     ransac_px: float = 1.0
-    min_spread: float = 0.2
+    min_spread: float = 0.08
 
     def __post_init__(self) -> None:
         if self.max_width_px < 32 or self.max_corners < 8 or self.min_inliers < 4:
@@ -81,6 +81,7 @@ def interframe(
     gray: npt.NDArray[np.generic],
     mask: npt.NDArray[np.generic] | None = None,
     *,
+    guess: npt.ArrayLike | None = None,
     config: InterframeConfig = InterframeConfig(),
 ) -> FloatArray | None:
     """Homography mapping image points of the previous frame to the current frame.
@@ -88,6 +89,8 @@ def interframe(
     Args:
         prev_gray, gray: (H, W) uint8 frames i−1 and i (BGR is converted).
         mask: (H, W) of frame i−1, nonzero on the static scene (see :func:`static_mask`).
+        guess: optional (3, 3) expected motion (e.g. the previous registration, for a camera
+            that keeps panning); tracking starts from it, and falls back to no guess.
     Returns:
         (3, 3) float64 full-resolution homography, or None when the frames cannot be registered
         (a camera cut, a featureless view such as an all-ice close-up, heavy blur).
@@ -113,8 +116,29 @@ def interframe(
     pts = cv2.goodFeaturesToTrack(a, config.max_corners, 0.01, 7, mask=m, blockSize=7)
     if pts is None or len(pts) < config.min_inliers:
         return None
-    lk: dict[str, Any] = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
-    nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, **lk)
+    S = np.diag([s, s, 1.0])
+    guesses: list[Any] = [None]
+    if guess is not None:
+        G = np.asarray(guess, dtype=np.float64)
+        if G.shape != (3, 3):
+            raise LocalisationError(f"interframe: guess must be 3×3, got shape {G.shape}")
+        if np.isfinite(G).all():
+            guesses.insert(0, S @ G @ np.linalg.inv(S))
+    for Gs in guesses:
+        H = _register(a, b, pts, Gs, S, config)
+        if H is not None:
+            return H
+    return None
+
+
+def _register(a: Any, b: Any, pts: Any, Gs: Any, S: FloatArray, config: InterframeConfig) -> FloatArray | None:
+    """LK tracking (optionally from a guessed motion) + RANSAC homography, full resolution."""
+    lk: dict[str, Any] = {"winSize": (21, 21), "maxLevel": 4, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    if Gs is None:
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, **lk)
+    else:
+        init = cv2.perspectiveTransform(pts.astype(np.float64), Gs).astype(np.float32)
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, init, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
     back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, **lk)
     fb = np.linalg.norm((back - pts).reshape(-1, 2), axis=1)
     good = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb < config.fb_max_px)
@@ -131,7 +155,6 @@ def interframe(
     # the inliers must spread over the frame, or the fit extrapolates (features on one line)
     if spread_ratio(p0[inl_b]) < config.min_spread:
         return None
-    S = np.diag([s, s, 1.0])
     H = np.linalg.inv(S) @ Hs @ S
     if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-12:
         return None

@@ -149,6 +149,7 @@ def measure_frame(
     image_wh: tuple[int, int] | None = None,
     prior: CameraPrior = CameraPrior(),
     config: MeasureConfig = MeasureConfig(),
+    allow_cold_start: bool = True,
 ) -> FrameHomography:
     """One frame's image→rink homography from its landmark detections.
 
@@ -160,6 +161,8 @@ def measure_frame(
             None forces a cold start.
         image_wh: full-resolution (width, height). Needed for the camera-plausibility checks
             and for cold starts on group-only detections; without it only geometric checks run.
+        allow_cold_start: whether to search identities without a prior when the prior-based
+            fit fails (the search costs up to about a second on 2 cores).
     Returns:
         A :class:`FrameHomography`; ``H`` is None (with ``reason``) when no trustworthy
         estimate exists — fewer than 4 usable landmarks, ambiguous identities, degenerate
@@ -197,6 +200,8 @@ def measure_frame(
         reasons.append(f"named: {res.reason}")
     if image_wh is None:
         return FrameHomography.none(n, "; ".join([*reasons, "cold start needs image_wh"]))
+    if not allow_cold_start:
+        return FrameHomography.none(n, "; ".join([*reasons, "cold start not allowed"]))
     cs = cold_start(landmarks, rink, image_wh, prior, config.identity)
     if cs.H_i2r is None:
         return FrameHomography.none(n, "; ".join([*reasons, cs.reason]))

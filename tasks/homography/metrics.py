@@ -2,8 +2,9 @@
 
 * ``iou_part``: IoU, inside the image, of the rink template projected with the estimated and
   with the true homography (pixels whose ground point falls on the ice).
-* ``iou_whole``: IoU on the whole template: template points (in front of the true camera)
-  versus the template as re-projected through the estimate, ``H_est ∘ H_true⁻¹``.
+* ``iou_whole``: IoU on the whole template: template points (in front of the true camera and
+  within a few image sizes of the view) versus the template as re-projected through the
+  estimate, ``H_est ∘ H_true⁻¹``.
 * foot-point error: distance (m) between the true skate pixel mapped through the estimate and
   the true rink position.
 """
@@ -59,6 +60,10 @@ def iou_whole(H_est: npt.ArrayLike, H_true: npt.ArrayLike, image_wh: tuple[int, 
     # rink→image: points in front of the true camera have w of the sign of the image's ice
     _, w_ref = apply_h_w(np.linalg.inv(Ht), apply_h_w(Ht, [[image_wh[0] / 2.0, image_wh[1] - 1.0]])[0])
     front = (w * np.sign(w_ref[0]) > 0) & np.isfinite(uv).all(axis=1)
+    # beyond a few image sizes from the view the template is near the horizon, where the
+    # mapping is numerically meaningless: leave those points out of both sets
+    iw, ih = image_wh
+    front &= (uv[:, 0] > -2 * iw) & (uv[:, 0] < 3 * iw) & (uv[:, 1] > -2 * ih) & (uv[:, 1] < 3 * ih)
     truth = rink.contains(xy) & front
     est = np.zeros(len(xy), dtype=bool)
     back, wb = apply_h_w(He, uv[front])

@@ -5,15 +5,20 @@
   contact, unlike the smoothed velocity table) or the published two-point window difference
   (``difference``).
 * Closing velocity: ``(v_a − v_b) · n`` with ``n`` the unit vector from a to b at contact
-  (positive when approaching); for the boards, ``v · n_boards`` with the outward normal of
-  the nearest boards (positive when moving into them). Relative speed ``|v_a − v_b|``
+  (positive when approaching). Foot points are off by tens of centimetres (sticks, strides,
+  the opponent hiding the skates at contact) — as much as the centres' separation — so by
+  default ``n`` is not taken from the two positions but from the relative velocity and the
+  averaged impact parameter of the approach (``closing_method``). For the boards,
+  ``v · n_boards`` with the outward normal of the nearest boards (positive into them). Relative speed ``|v_a − v_b|``
   (``|v|`` for the boards).
 * Candidates: two players (opposing teams by default) whose smoothed positions come within
   ``contact_distance_m`` while closing at ≥ ``min_closing_mps``; a player within
   ``boards_distance_m`` of the boards moving into them at ≥ ``min_closing_mps``. A run of
-  such frames (gaps ≤ ``merge_gap_frames``) is one contact, at the run's frame of smallest
-  distance (the last approaching moment, close to the physical contact); the pre-impact
-  window ends at the run's first frame (``pre_end_frame``), before any contact deceleration.
+  such frames (gaps ≤ ``merge_gap_frames``) is one contact. The pre-impact window ends at the
+  run's first frame (``pre_end_frame``), before any contact deceleration; the contact frame
+  and the line of centres come from carrying that motion forward until the centres are
+  ``contact_radius_m`` apart (``boards_contact_m`` from the boards), at most
+  ``refine_max_frames`` later.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from tasks.rink import NHL, RinkTemplate
 from tasks.velocity.bands import bands_of
 from tasks.velocity.core import estimate_noise_m
 from tasks.velocity.errors import VelocityArgumentError
+from tasks.velocity.kalman import rts_smooth
 
 FloatArray = npt.NDArray[np.float64]
 _Z95 = 1.959963984540054
@@ -54,7 +60,16 @@ PLAYER_IMPACT_COLUMNS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class ImpactConfig:
-    """Parameters of impact measurement and candidate search (see the module docstring)."""
+    """Parameters of impact measurement and candidate search (see the module docstring).
+
+    ``occlusion_iou``: a player's box overlapping (IoU above this) a box whose bottom edge is
+    lower in the image (a body in front) gives no position to the pre-impact fit — at contact
+    the rear player is partly hidden and its box bottom is not its skates (1 disables).
+    ``on_unmatched``: ``raise`` (default) or ``drop`` upstream events that match no track.
+    ``closing_method``: ``impact_parameter`` (default; robust to foot-point errors of the
+    order of the body size, see :func:`_closing_by_impact_parameter`) or ``positions`` (the
+    literal line of centres through the two measured positions at contact).
+    """
 
     pre_window_frames: int = 10
     pre_method: str = "fit"
@@ -65,19 +80,35 @@ class ImpactConfig:
     roles: tuple[str, ...] = ("player", "goalie")
     merge_gap_frames: int = 5
     max_match_px: float = 40.0
+    occlusion_iou: float = 0.2
+    contact_radius_m: float = 0.6
+    boards_contact_m: float = 0.3
+    refine_max_frames: int = 10
+    closing_method: str = "impact_parameter"
+    position_bias_m: float = 0.2
+    on_unmatched: str = "raise"
     player_candidates: bool = True
     boards_candidates: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.pre_window_frames, int) or self.pre_window_frames < 2:
             raise VelocityArgumentError("pre_window_frames", self.pre_window_frames, "an integer ≥ 2")
-        if self.pre_method not in ("fit", "difference"):
-            raise VelocityArgumentError("pre_method", self.pre_method, "fit, difference")
-        for name in ("contact_distance_m", "boards_distance_m", "max_match_px"):
+        if self.pre_method not in ("forward", "fit", "difference"):
+            raise VelocityArgumentError("pre_method", self.pre_method, "forward, fit, difference")
+        for name in ("contact_distance_m", "boards_distance_m", "max_match_px", "contact_radius_m",
+                     "boards_contact_m"):
             if not getattr(self, name) > 0:
                 raise VelocityArgumentError(name, getattr(self, name), "> 0")
         if not self.min_closing_mps >= 0:
             raise VelocityArgumentError("min_closing_mps", self.min_closing_mps, "≥ 0")
+        if not 0 < self.occlusion_iou <= 1:
+            raise VelocityArgumentError("occlusion_iou", self.occlusion_iou, "in (0, 1] (1 disables)")
+        if self.closing_method not in ("impact_parameter", "positions"):
+            raise VelocityArgumentError("closing_method", self.closing_method, "impact_parameter, positions")
+        if not self.position_bias_m >= 0:
+            raise VelocityArgumentError("position_bias_m", self.position_bias_m, "≥ 0")
+        if self.on_unmatched not in ("raise", "drop"):
+            raise VelocityArgumentError("on_unmatched", self.on_unmatched, "raise, drop")
         if self.merge_gap_frames < 0:
             raise VelocityArgumentError("merge_gap_frames", self.merge_gap_frames, "≥ 0")
 
@@ -108,36 +139,65 @@ def pre_impact_velocity(
     method: str = "fit",
     sigma_m: float | None = None,
     track_id: Any = None,
+    max_window_frames: int | None = None,
 ) -> PreImpact:
     """Velocity over ``[contact − window, contact]`` from one track's positions (T,), (T, 2).
 
-    ``fit``: least-squares line (needs ≥ max(3, window/2 + 1) finite positions);
-    ``difference``: ``(p[c] − p[c − window]) / (window / fps)`` (both ends needed).
-    ``sigma_m`` is the position noise (default: estimated from the track).
+    ``forward``: causal constant-acceleration Kalman filter over the track's history up to
+    contact (no frame after it; the window only bounds how recent the last position must be:
+    ≥ max(3, window/2 + 1) positions in the window, else it reaches back like ``fit``);
+    ``fit``: least-squares line (needs ≥ max(3, window/2 + 1) finite positions; where
+    positions are missing — e.g. the player is hidden behind the opponent at contact — the
+    window reaches further back, up to ``max_window_frames``, default 3 × window);
+    ``difference`` (published): ``(p[e] − p[s]) / ((e − s) / fps)`` with ``e`` the last
+    position at or before contact (≤ window frames before it) and ``s`` the one nearest
+    ``e − window`` (span ≥ window / 2). ``sigma_m`` is the position noise (default: estimated
+    from the track). Raises :class:`VelocityError` naming the track and frames.
     """
     f = np.asarray(frames, dtype=np.int64)
     p = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-    sel = (f >= contact_frame - window_frames) & (f <= contact_frame) & np.isfinite(p).all(axis=1)
-    fs, ps = f[sel], p[sel]
+    finite = np.isfinite(p).all(axis=1)
     if sigma_m is None:
-        ok = np.isfinite(p).all(axis=1)
-        sigma_m = estimate_noise_m(f[ok], p[ok])
+        sigma_m = estimate_noise_m(f[finite], p[finite])
     var = sigma_m**2
     label = f"track {track_id}: " if track_id is not None else ""
     if method == "difference":
-        have = set(fs.tolist())
-        if contact_frame not in have or contact_frame - window_frames not in have:
+        before = finite & (f <= contact_frame) & (f >= contact_frame - window_frames)
+        if not before.any():
             raise VelocityError(
-                f"{label}pre-impact window difference needs positions at frames "
-                f"{contact_frame - window_frames} and {contact_frame}; have {len(fs)} in the window"
+                f"{label}pre-impact window difference needs a position in frames "
+                f"{contact_frame - window_frames}–{contact_frame}; none found"
             )
-        dt = window_frames / fps
-        v = (ps[fs == contact_frame][0] - ps[fs == contact_frame - window_frames][0]) / dt
-        return PreImpact(ps[fs == contact_frame][0], v, 2 * var / dt**2 * np.eye(2), 2)
+        e = int(np.flatnonzero(before)[-1])
+        cand = np.flatnonzero(finite & (f < f[e]))
+        if len(cand) == 0:
+            raise VelocityError(f"{label}pre-impact window difference: no position before frame {int(f[e])}")
+        s_ = int(cand[np.argmin(np.abs(f[cand] - (f[e] - window_frames)))])
+        span = int(f[e] - f[s_])
+        if span < max(1, window_frames // 2):
+            raise VelocityError(
+                f"{label}pre-impact window difference: positions span only {span} frames before "
+                f"frame {int(f[e])} (need ≥ {max(1, window_frames // 2)})"
+            )
+        dt = span / fps
+        v = (p[e] - p[s_]) / dt
+        xy_c = p[e] + v * (contact_frame - f[e]) / fps
+        return PreImpact(xy_c, v, 2 * var / dt**2 * np.eye(2), 2)
     need = max(3, window_frames // 2 + 1)
+    if method == "forward":
+        return _forward_filter(f, p, finite, contact_frame, fps, window_frames, need, var, label,
+                               max_window_frames if max_window_frames is not None else 3 * window_frames)
+    longest = max_window_frames if max_window_frames is not None else 3 * window_frames
+    reach = window_frames
+    while True:
+        sel = (f >= contact_frame - reach) & (f <= contact_frame) & finite
+        if sel.sum() >= need or reach >= longest:
+            break
+        reach = min(longest, reach + max(1, window_frames // 2))
+    fs, ps = f[sel], p[sel]
     if len(fs) < need:
         raise VelocityError(
-            f"{label}pre-impact fit over frames {contact_frame - window_frames}–{contact_frame} "
+            f"{label}pre-impact fit over frames {contact_frame - reach}–{contact_frame} "
             f"needs ≥ {need} finite positions, found {len(fs)}"
         )
     t = (fs - contact_frame) / fps
@@ -146,6 +206,33 @@ def pre_impact_velocity(
     tc = t - t.mean()
     var_b = var / float((tc**2).sum())
     return PreImpact(coef[0], coef[1], var_b * np.eye(2), len(fs))
+
+
+def _forward_filter(
+    f: npt.NDArray[np.int64], p: FloatArray, finite: npt.NDArray[np.bool_], contact_frame: int, fps: float,
+    window: int, need: int, var: float, label: str, longest: int, history_s: float = 3.0,
+) -> PreImpact:
+    recent = finite & (f <= contact_frame) & (f >= contact_frame - longest)
+    if recent.sum() < need:
+        raise VelocityError(
+            f"{label}pre-impact filter needs ≥ {need} finite positions in frames "
+            f"{contact_frame - longest}–{contact_frame}, found {int(recent.sum())}"
+        )
+    use = finite & (f <= contact_frame) & (f >= contact_frame - round(history_s * fps))
+    fs, ps = f[use], p[use]
+    # start at the history's beginning; a gap longer than 1 s restarts it
+    gaps = np.flatnonzero(np.diff(fs) > fps) + 1
+    if len(gaps):
+        fs, ps = fs[gaps[-1]:], ps[gaps[-1]:]
+    grid = np.arange(int(fs[0]), contact_frame + 1)
+    T = len(grid)
+    z = np.zeros((1, T, 2))
+    obs = np.zeros((1, T), dtype=bool)
+    z[0, fs - grid[0]] = ps
+    obs[0, fs - grid[0]] = True
+    R = np.broadcast_to(var * np.eye(2), (1, T, 2, 2))
+    xf, Pf = rts_smooth(z, R, obs, 1.0 / fps, model="ca", q=10.0, smooth=False)
+    return PreImpact(xf[0, -1, :2], xf[0, -1, 2:4], Pf[0, -1, 2:4, 2:4], int(recent.sum()))
 
 
 def _runs(frames: npt.NDArray[np.int64], dist: FloatArray, max_gap: int) -> list[tuple[int, int]]:
@@ -220,6 +307,91 @@ def boards_contact_candidates(
     return sorted(out, key=lambda r: (r[0], str(r[2])))
 
 
+def _closing_by_impact_parameter(
+    fa: npt.NDArray[np.int64], xa: FloatArray, fb: npt.NDArray[np.int64], xb: FloatArray,
+    f_end: int, window: int, dv: FloatArray, dv_cov: FloatArray, r: float, bias_m: float,
+    sigma_a: float, sigma_b: float,
+) -> tuple[float, float]:
+    """Closing velocity from the relative velocity and the impact parameter.
+
+    Relative to b, a moves in a straight line with ``dv``; the perpendicular offset ``β`` of
+    that line from b (the impact parameter) is constant, so it is averaged over the frames of
+    the approach where both are seen, then shrunk by its error variance (per-frame noise /
+    N plus ``2 · bias_m²`` for the players' systematic foot-point errors). With centres ``r``
+    apart at contact, the line of centres makes angle ``asin(β / r)`` with ``dv``:
+    closing = |dv| · √(1 − β²/r²). Returns (closing, variance).
+    """
+    speed = float(np.hypot(*dv))
+    if speed < 1e-9:
+        return 0.0, float(np.trace(dv_cov) / 2)
+    u = dv / speed
+    common, ia, ib = np.intersect1d(fa, fb, assume_unique=True, return_indices=True)
+    sel = (common >= f_end - 3 * window) & (common <= f_end)
+    ia, ib = ia[sel][-(window + 1):], ib[sel][-(window + 1):]
+    dp = xb[ib] - xa[ia]
+    ok = np.isfinite(dp).all(axis=1)
+    dp = dp[ok]
+    var_beta = 2 * bias_m**2 + (sigma_a**2 + sigma_b**2) / max(len(dp), 1)
+    if len(dp) == 0:
+        beta2 = 0.0
+    else:
+        beta = float(np.mean(u[0] * dp[:, 1] - u[1] * dp[:, 0]))
+        beta2 = max(beta**2 - var_beta, 0.0)
+    ratio2 = min(beta2 / r**2, 1.0)
+    cos = float(np.sqrt(1.0 - ratio2))
+    closing = speed * cos
+    sin = float(np.sqrt(ratio2))
+    n = cos * u + sin * np.array([-u[1], u[0]])
+    # variance: the velocity part along n plus the geometry part (d closing / d β)² var β
+    dgeo = speed * sin / max(cos, 1e-3) / r
+    return closing, float(n @ dv_cov @ n + dgeo**2 * var_beta)
+
+
+def _time_to_contact(pre: dict[str, PreImpact], pair: bool, rink: RinkTemplate, cfg: ImpactConfig,
+                     fps: float) -> float:
+    """Seconds (0 … refine_max_frames / fps) until the linear pre-contact motion touches."""
+    ts = np.arange(cfg.refine_max_frames + 1) / fps
+    if pair:
+        d0 = pre["b"].xy_m - pre["a"].xy_m
+        dv = pre["b"].v_mps - pre["a"].v_mps
+        dist = np.hypot(*(d0[None] + ts[:, None] * dv[None]).T)
+        thr = cfg.contact_radius_m
+    else:
+        pts = pre["a"].xy_m[None] + ts[:, None] * pre["a"].v_mps[None]
+        inside = np.abs(pts[:, 0]) < rink.half_length_m
+        dist = np.where(inside, rink.distance_to_boards(np.where(inside[:, None], pts, 0.0)), -1.0)
+        thr = cfg.boards_contact_m
+    hit = np.flatnonzero(dist <= thr)
+    k = int(hit[0]) if len(hit) else int(np.argmin(dist))
+    return float(ts[k])
+
+
+def _occluded_rows(tracks: pd.DataFrame, iou_thr: float) -> npt.NDArray[np.bool_]:
+    """(N,) whether each tracks row's box is overlapped (IoU > thr) by a box lower in the image."""
+    n = len(tracks)
+    out = np.zeros(n, dtype=bool)
+    if iou_thr >= 1 or n == 0 or not all(c in tracks.columns for c in ("x1", "y1", "x2", "y2")):
+        return out
+    b = tracks[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
+    fr = tracks["frame"].to_numpy(dtype=np.int64)
+    order = np.argsort(fr, kind="stable")
+    bounds = np.flatnonzero(np.diff(fr[order])) + 1
+    for idx in np.split(order, bounds):
+        if len(idx) < 2:
+            continue
+        bb = b[idx]
+        ix = np.clip(np.minimum(bb[:, None, 2], bb[None, :, 2]) - np.maximum(bb[:, None, 0], bb[None, :, 0]), 0, None)
+        iy = np.clip(np.minimum(bb[:, None, 3], bb[None, :, 3]) - np.maximum(bb[:, None, 1], bb[None, :, 1]), 0, None)
+        inter = ix * iy
+        area = (bb[:, 2] - bb[:, 0]) * (bb[:, 3] - bb[:, 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            iou = inter / (area[:, None] + area[None, :] - inter)
+        in_front = bb[None, :, 3] > bb[:, None, 3]
+        np.fill_diagonal(iou, 0.0)
+        out[idx] = (np.nan_to_num(iou) > iou_thr).__and__(in_front).any(axis=1)
+    return out
+
+
 def _track_meta(tracks: pd.DataFrame) -> pd.DataFrame:
     cols = [c for c in ("player_id", "team", "role") if c in tracks.columns]
     meta = tracks.groupby("track_id", sort=False)[cols].agg(
@@ -257,7 +429,8 @@ def find_impacts(
 
     Returns:
         ``(impacts_df, player_impacts_df)`` with :data:`IMPACT_COLUMNS` and
-        :data:`PLAYER_IMPACT_COLUMNS`.
+        :data:`PLAYER_IMPACT_COLUMNS`; with ``on_unmatched='drop'`` the reasons for dropped
+        upstream events are in ``impacts_df.attrs['dropped_events']``.
     """
     cfg = config or ImpactConfig(**params)
     if config is not None and params:
@@ -274,10 +447,14 @@ def find_impacts(
     gid = "" if game_id is None else str(game_id)
     meta = _track_meta(tracks)
     meta_by = meta.set_index("track_id")
+    tr = tracks.sort_values(["track_id", "frame"]).reset_index(drop=True)
+    occluded = _occluded_rows(tr, cfg.occlusion_iou)
+    xy_fit = tr[["x_m", "y_m"]].to_numpy(dtype=float, copy=True)
+    xy_fit[occluded] = np.nan
     per_track = {
-        tid: (g["frame"].to_numpy(dtype=np.int64), g[["x_m", "y_m"]].to_numpy(dtype=float),
-              g["score"].to_numpy(dtype=float) if "score" in g.columns else np.ones(len(g)))
-        for tid, g in tracks.sort_values("frame").groupby("track_id", sort=False)
+        tid: (tr["frame"].to_numpy(dtype=np.int64)[idx], xy_fit[idx],
+              tr["score"].to_numpy(dtype=float)[idx] if "score" in tr.columns else np.ones(len(idx)))
+        for tid, idx in tr.groupby("track_id", sort=False).indices.items()
     }
     sigma = {
         tid: estimate_noise_m(f[np.isfinite(p).all(axis=1)], p[np.isfinite(p).all(axis=1)])
@@ -287,7 +464,8 @@ def find_impacts(
     specs: list[dict[str, Any]] = []
     if upstream_events is not None:
         ev = upstream_events if isinstance(upstream_events, pd.DataFrame) and "track_a" in upstream_events.columns \
-            else match_events(load_impact_events(upstream_events), tracks, fps, game_id, cfg.max_match_px)
+            else match_events(load_impact_events(upstream_events), tracks, fps, game_id, cfg.max_match_px,
+                              on_unmatched=cfg.on_unmatched, frame_tolerance=cfg.pre_window_frames)
         for _, r in ev.iterrows():
             ct = r["contact_type"]
             kind = r["kind"]
@@ -312,27 +490,43 @@ def find_impacts(
             })
     if candidates:
         if cfg.player_candidates:
-            for f, first, a, b in player_contact_candidates(velocities, meta, cfg):
-                specs.append({"frame": f, "pre_end": first, "a": a, "b": b, "kind": "player-player",
-                              "source": "candidate"})
+            for _, first, a, b in player_contact_candidates(velocities, meta, cfg):
+                specs.append({"frame": first, "pre_end": first, "a": a, "b": b, "kind": "player-player",
+                              "source": "candidate", "refine": True})
         if cfg.boards_candidates:
-            for f, first, a in boards_contact_candidates(velocities, meta, rink, cfg):
-                specs.append({"frame": f, "pre_end": first, "a": a, "b": None, "kind": "player-boards",
-                              "source": "candidate"})
+            for _, first, a in boards_contact_candidates(velocities, meta, rink, cfg):
+                specs.append({"frame": first, "pre_end": first, "a": a, "b": None, "kind": "player-boards",
+                              "source": "candidate", "refine": True})
 
     impacts: list[dict[str, Any]] = []
     players: list[dict[str, Any]] = []
+    dropped: list[str] = list(ev.attrs.get("unmatched", [])) if upstream_events is not None else []
     W = cfg.pre_window_frames
     for s in specs:
         f = s["frame"]
         f_end = s.get("pre_end", f)
         sides = [("a", s["a"])] + ([("b", s["b"])] if s["b"] is not None else [])
         pre: dict[str, PreImpact] = {}
-        for side, tid in sides:
-            fr, xy, _ = per_track[tid]
-            p = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid)
-            # positions at contact: the pre-contact motion carried forward to the contact frame
-            pre[side] = PreImpact(p.xy_m + p.v_mps * (f - f_end) / fps, p.v_mps, p.v_cov, p.n_frames)
+        try:
+            for side, tid in sides:
+                fr, xy, _ = per_track[tid]
+                pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid)
+        except VelocityError as exc:
+            if s["source"] == "candidate":
+                continue  # a contact seen without a usable approach is not measured
+            msg = f"upstream event {s['event_id']} (game {gid}, frame {f}): {exc}"
+            if cfg.on_unmatched == "drop":
+                dropped.append(msg)
+                continue
+            raise VelocityError(msg) from exc
+        if s.get("refine"):
+            # the candidate run starts before the bodies touch: carry the pre-contact motion
+            # forward to the touch (centres contact_radius_m apart / boards_contact_m away)
+            dt = _time_to_contact(pre, s["b"] is not None, rink, cfg, fps)
+            f = f_end + round(dt * fps)
+            pre = {k: PreImpact(p.xy_m + p.v_mps * dt, p.v_mps, p.v_cov, p.n_frames) for k, p in pre.items()}
+        if cfg.pre_method == "fit" and any(pre[k].n_frames < 2 for k in pre):
+            continue
         coverage = float(np.mean([pre[k].n_frames for k in pre])) / (W + 1 if cfg.pre_method == "fit" else 2)
         score = float(np.mean([
             np.nanmean(per_track[t][2][(per_track[t][0] >= f - W) & (per_track[t][0] <= f)]) for _, t in sides
@@ -343,11 +537,18 @@ def find_impacts(
             pb = pre["b"]
             d = pb.xy_m - pa.xy_m
             dist = float(np.hypot(*d))
-            n = d / max(dist, 1e-9)
             dv = pa.v_mps - pb.v_mps
-            closing = float(dv @ n)
             rel = float(np.hypot(*dv))
-            var_c = float(n @ (pa.v_cov + pb.v_cov) @ n)
+            if cfg.closing_method == "impact_parameter":
+                ta, tb = per_track[s["a"]], per_track[s["b"]]
+                closing, var_c = _closing_by_impact_parameter(
+                    ta[0], ta[1], tb[0], tb[1], f_end, W, dv, pa.v_cov + pb.v_cov,
+                    cfg.contact_radius_m, cfg.position_bias_m, sigma[s["a"]], sigma[s["b"]],
+                )
+            else:
+                n = d / max(dist, 1e-9)
+                closing = float(dv @ n)
+                var_c = float(n @ (pa.v_cov + pb.v_cov) @ n)
             where = (pa.xy_m + pb.xy_m) / 2
         else:
             where = pa.xy_m
@@ -401,5 +602,6 @@ def find_impacts(
     for c in ("track_a", "track_b"):
         imp[c] = pd.array(imp[c].tolist(), dtype="Int64") if len(imp) else pd.array([], dtype="Int64")
     imp = imp.sort_values(["frame", "impact_id"]).reset_index(drop=True)
+    imp.attrs["dropped_events"] = dropped
     pim = pim.sort_values(["frame", "impact_id", "side"]).reset_index(drop=True)
     return imp[list(IMPACT_COLUMNS)], pim[list(PLAYER_IMPACT_COLUMNS)]

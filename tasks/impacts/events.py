@@ -153,6 +153,8 @@ def match_events(
     fps: float,
     game_id: str | None = None,
     max_match_px: float = 40.0,
+    on_unmatched: str = "raise",
+    frame_tolerance: int = 10,
 ) -> pd.DataFrame:
     """Resolve each event's frame and players to track ids.
 
@@ -161,9 +163,13 @@ def match_events(
     image point is matched to the track box containing it or nearest to it (≤ ``max_match_px``;
     among containing boxes the one whose centre is nearest wins).
 
+    A player given by track id must have a box within ``frame_tolerance`` frames before the
+    event frame (at contact the player is often hidden behind the other one).
+
     Returns the events with ``frame`` filled and ``track_a`` / ``track_b`` (Int64, NA for a
     one-player event) and ``match_px_a`` / ``match_px_b`` (pixel distance, 0 for track ids).
-    Raises :class:`UnmatchedEventError` naming the event row, game and frame.
+    Raises :class:`UnmatchedEventError` naming the event row, game and frame, or with
+    ``on_unmatched='drop'`` leaves such events out (listed in ``result.attrs['unmatched']``).
     """
     ev = events.reset_index(drop=True)
     if game_id is not None:
@@ -177,52 +183,79 @@ def match_events(
     ev["frame"] = frames.astype(np.int64)
     by_frame = {int(f): g for f, g in tracks.groupby("frame")}
     known_tracks = set(tracks["track_id"].tolist())
+    track_frames = {tid: g["frame"].to_numpy(dtype=np.int64) for tid, g in tracks.groupby("track_id")}
     track_out: dict[str, list[Any]] = {"a": [], "b": []}
     dist_out: dict[str, list[float]] = {"a": [], "b": []}
+    keep: list[int] = []
+    unmatched: list[str] = []
     for i, row in ev.iterrows():
-        f = int(row["frame"])
-        where = f"event row {i} (event {row['event_id']}, game {row['game_id']}, frame {f})"
-        g = by_frame.get(f)
-        for side in ("a", "b"):
-            tid = row[f"player_{side}_track_id"]
-            u, v = row[f"player_{side}_u_px"], row[f"player_{side}_v_px"]
-            if pd.notna(tid):
-                if tid not in known_tracks:
-                    raise UnmatchedEventError(f"{where}: player_{side} track {tid} does not exist in the tracks")
-                if g is None or tid not in set(g["track_id"].tolist()):
-                    tf = tracks.loc[tracks["track_id"] == tid, "frame"]
-                    raise UnmatchedEventError(
-                        f"{where}: player_{side} track {tid} has no box at this frame "
-                        f"(it covers frames {int(tf.min())}–{int(tf.max())})"
-                    )
-                track_out[side].append(tid)
-                dist_out[side].append(0.0)
-            elif np.isfinite(u):
-                if g is None or len(g) == 0:
-                    raise UnmatchedEventError(f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px: no track boxes at this frame")
-                if side == "b" and pd.notna(track_out["a"][-1]):
-                    g = g[g["track_id"] != track_out["a"][-1]]  # player b is not player a
-                    if len(g) == 0:
-                        raise UnmatchedEventError(f"{where}: player_b point ({u:.0f}, {v:.0f}) px: no other track box at this frame")
-                boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
-                d = _point_box_distance(u, v, boxes)
-                centre = np.hypot((boxes[:, 0] + boxes[:, 2]) / 2 - u, (boxes[:, 1] + boxes[:, 3]) / 2 - v)
-                k = int(np.lexsort((centre, d))[0])
-                if d[k] > max_match_px:
-                    raise UnmatchedEventError(
-                        f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px matches no track box: "
-                        f"nearest is {d[k]:.0f} px away (max_match_px={max_match_px:g})"
-                    )
-                track_out[side].append(g["track_id"].iloc[k])
-                dist_out[side].append(float(d[k]))
-            else:
-                track_out[side].append(pd.NA)
-                dist_out[side].append(np.nan)
-        a, b = track_out["a"][-1], track_out["b"][-1]
-        if pd.notna(b) and a == b:
-            raise UnmatchedEventError(f"{where}: player_a and player_b both resolve to track {a}")
+        try:
+            a_b = _match_row(row, int(i), by_frame, known_tracks, track_frames, max_match_px, frame_tolerance)
+        except UnmatchedEventError as exc:
+            if on_unmatched == "raise":
+                raise
+            unmatched.append(str(exc))
+            continue
+        keep.append(int(i))
+        for side, (tid, d) in zip(("a", "b"), a_b, strict=True):
+            track_out[side].append(tid)
+            dist_out[side].append(d)
+    ev = ev.iloc[keep].reset_index(drop=True)
     ev["track_a"] = pd.array(track_out["a"], dtype="Int64")
     ev["track_b"] = pd.array(track_out["b"], dtype="Int64")
     ev["match_px_a"] = dist_out["a"]
     ev["match_px_b"] = dist_out["b"]
+    ev.attrs["unmatched"] = unmatched
     return ev
+
+
+def _match_row(
+    row: pd.Series,
+    i: int,
+    by_frame: dict[int, pd.DataFrame],
+    known_tracks: set[Any],
+    track_frames: dict[Any, np.ndarray],
+    max_match_px: float,
+    frame_tolerance: int,
+) -> list[tuple[Any, float]]:
+    """[(track, match px) for a, b] of one event row."""
+    out: list[tuple[Any, float]] = []
+    f = int(row["frame"])
+    where = f"event row {i} (event {row['event_id']}, game {row['game_id']}, frame {f})"
+    g = by_frame.get(f)
+    for side in ("a", "b"):
+        tid = row[f"player_{side}_track_id"]
+        u, v = row[f"player_{side}_u_px"], row[f"player_{side}_v_px"]
+        if pd.notna(tid):
+            if tid not in known_tracks:
+                raise UnmatchedEventError(f"{where}: player_{side} track {tid} does not exist in the tracks")
+            tf = track_frames[tid]
+            if not ((tf >= f - frame_tolerance) & (tf <= f)).any():
+                raise UnmatchedEventError(
+                    f"{where}: player_{side} track {tid} has no box at this frame or in the "
+                    f"{frame_tolerance} frames before (it covers frames {int(tf.min())}–{int(tf.max())})"
+                )
+            out.append((tid, 0.0))
+        elif np.isfinite(u):
+            if g is None or len(g) == 0:
+                raise UnmatchedEventError(f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px: no track boxes at this frame")
+            if side == "b" and pd.notna(out[0][0]):
+                g = g[g["track_id"] != out[0][0]]  # player b is not player a
+                if len(g) == 0:
+                    raise UnmatchedEventError(f"{where}: player_b point ({u:.0f}, {v:.0f}) px: no other track box at this frame")
+            boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
+            d = _point_box_distance(u, v, boxes)
+            centre = np.hypot((boxes[:, 0] + boxes[:, 2]) / 2 - u, (boxes[:, 1] + boxes[:, 3]) / 2 - v)
+            k = int(np.lexsort((centre, d))[0])
+            if d[k] > max_match_px:
+                raise UnmatchedEventError(
+                    f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px matches no track box: "
+                    f"nearest is {d[k]:.0f} px away (max_match_px={max_match_px:g})"
+                )
+            out.append((g["track_id"].iloc[k], float(d[k])))
+        else:
+            out.append((pd.NA, np.nan))
+    a, b = out[0][0], out[1][0]
+    if pd.notna(b) and a == b:
+        raise UnmatchedEventError(f"{where}: player_a and player_b both resolve to track {a}")
+    return out

@@ -427,7 +427,6 @@ _INT_COLUMNS = (
     "frame",
     "track_id",
     "player_id",
-    "impact_id",
     "track_a",
     "track_b",
     "player_a",
@@ -444,7 +443,7 @@ def _frame(data: TableLike | None) -> pd.DataFrame | None:
             k: v for k, v in CONTRACT_ALIASES.items() if k in df.columns and v not in df.columns
         }
     )
-    ints = [c for c in _INT_COLUMNS if c in df.columns and not pd.api.types.is_integer_dtype(df[c])]
+    ints = [c for c in _INT_COLUMNS if c in df.columns and pd.api.types.is_float_dtype(df[c])]
     if ints:  # ids that pandas turned into floats (NaN for unknown) → nullable integers
         df = df.astype({c: "Int64" for c in ints})
     return df

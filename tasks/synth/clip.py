@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -19,9 +20,9 @@ from tasks.rink import landmarks
 from tasks.synth.camera import Camera
 from tasks.synth.config import ClipConfig
 from tasks.synth.motion import Motion, simulate
-from tasks.synth.people import BodyPose, BodyStyle, draw_bodies, draw_shadow, measure_visible
+from tasks.synth.people import BodyPose, BodyStyle, draw_bodies, draw_shadows, measure_visible
 from tasks.synth.rig import camera_path
-from tasks.synth.scene import NEAR_M, Arena, project
+from tasks.synth.scene import NEAR_M, Arena, StaticCache, camera_matrices, project
 from tasks.synth.truth import TRUTH_VERSION, FrameTruth, TruthTables, write_truth
 
 FloatArray = npt.NDArray[np.float64]
@@ -37,6 +38,7 @@ def _shade(bgr: tuple[int, int, int], k: float) -> tuple[int, int, int]:
 def _styles(cfg: ClipConfig, motion: Motion, rng: np.random.Generator) -> list[BodyStyle]:
     lit = min(1.15, cfg.lighting * 0.95 + 0.05)
     out = []
+    numbers = {"light": list(rng.permutation(np.arange(2, 99))), "dark": list(rng.permutation(np.arange(2, 99)))}
     for role, team in zip(motion.role, motion.team, strict=True):
         side = 1.0 if rng.random() < 0.4 else -1.0
         if role == "referee":
@@ -53,8 +55,9 @@ def _styles(cfg: ClipConfig, motion: Motion, rng: np.random.Generator) -> list[B
             socks = _shade((225, 225, 225), 1.0)
             helmet = _shade((220, 220, 220), 1.0) if team == "light" else _shade(jersey, 0.9)
             gloves = _shade((215, 215, 215), 1.0)
+        number = 1 if role == "goalie" else int(numbers[team].pop())
         out.append(BodyStyle(role, _shade(jersey, lit), _shade(socks, lit), _shade(pants, lit), _shade(helmet, lit),
-                             _shade(gloves, lit), side))
+                             _shade(gloves, lit), side, number))
     return out
 
 
@@ -104,7 +107,8 @@ class PreparedClip:
         self.motion = simulate(cfg, r_motion)
         self.cameras = camera_path(cfg, self.motion.focus_xy_m, r_rig)
         cam0 = self.cameras[0]
-        self.arena = Arena(cfg, r_arena, (cam0.x_m, cam0.y_m))
+        self.arena = Arena(cfg, r_arena, (cam0.x_m, cam0.y_m, cam0.z_m))
+        self.static = StaticCache(self.arena, margin=0.0 if cfg.camera == "fixed" else 0.3)
         self.styles = _styles(cfg, self.motion, r_style)
         lms = landmarks(cfg.rink)
         self.lm_name = np.array([lm.name for lm in lms])
@@ -140,13 +144,13 @@ class PreparedClip:
         if g[0, 2] == 0:
             return img
         ground = np.array([[g[0, 0] / g[0, 2], g[0, 1] / g[0, 2], 0.0]])
-        uv_prev, d = project(prev.P, ground)
+        uv_prev, d = project(camera_matrices(prev)[0], ground)
         if d[0] <= NEAR_M:
             return img
         delta = (centre[0, :2] - uv_prev[0]) * EXPOSURE * self.cfg.blur
-        kx, ky = int(round(abs(delta[0]))), int(round(abs(delta[1])))
+        kx, ky = round(abs(float(delta[0]))), round(abs(float(delta[1])))
         if kx >= 2 or ky >= 2:
-            img = cv2.blur(img, (max(1, kx), max(1, ky)))
+            img = np.asarray(cv2.blur(img, (max(1, kx), max(1, ky))), dtype=np.uint8)
         return img
 
     def _finish(self, img: U8Array, k: int) -> U8Array:
@@ -154,19 +158,17 @@ class PreparedClip:
         if self.noise is not None:
             oy, ox = (int(v) for v in self.noise_offsets[k])
             h, w = img.shape[:2]
-            img = cv2.add(img, self.noise[0][oy : oy + h, ox : ox + w])
-            img = cv2.subtract(img, self.noise[1][oy : oy + h, ox : ox + w])
+            cv2.add(img, self.noise[0][oy : oy + h, ox : ox + w], dst=img)
+            cv2.subtract(img, self.noise[1][oy : oy + h, ox : ox + w], dst=img)
         return img
 
     def render(self, k: int, jpeg_quality: int | None = None) -> tuple[U8Array, FrameTruth]:
         """Frame ``k`` (H, W, 3) BGR uint8 and its truth."""
         cfg, m = self.cfg, self.motion
         cam = self.cameras[k]
-        img = self.arena.draw_ice(cam)
+        img = self.static.frame(cam)
         poses = self.poses(k)
-        for p in poses:
-            draw_shadow(img, cam, p, self.shadow)
-        self.arena.draw_background(img, cam)
+        draw_shadows(img, cam, poses, self.shadow)
         idbuf = np.zeros((cfg.height, cfg.width), np.uint8)
         drawn = draw_bodies(img, idbuf, cam, poses, self.styles)
         self.arena.draw_foreground(img, cam, idbuf)
@@ -175,10 +177,11 @@ class PreparedClip:
         if jpeg_quality is not None:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
             if ok:
-                img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+                img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR), dtype=np.uint8)
         n = len(m.object_id)
-        foot_uv, _ = project(cam.P, np.c_[m.xy_m[k], np.zeros(n)])
-        lm_uv, lm_depth = project(cam.P, np.c_[self.lm_xy, np.zeros(len(self.lm_xy))])
+        P = camera_matrices(cam)[0]
+        foot_uv, _ = project(P, np.c_[m.xy_m[k], np.zeros(n)])
+        lm_uv, lm_depth = project(P, np.c_[self.lm_xy, np.zeros(len(self.lm_xy))])
         in_front = lm_depth > NEAR_M
         lm_uv = np.where(in_front[:, None], lm_uv, np.nan)
         inside = in_front & (lm_uv[:, 0] >= 0) & (lm_uv[:, 0] < cfg.width) & (lm_uv[:, 1] >= 0) & (lm_uv[:, 1] < cfg.height)
@@ -344,10 +347,8 @@ def write_clip(
             tmp_video.replace(video_path)
     except BaseException:
         if writer is not None:
-            try:
+            with contextlib.suppress(Exception):
                 writer.close()
-            except Exception:  # noqa: S110 - best effort on the failure path
-                pass
         tmp_video.unlink(missing_ok=True)
         shutil.rmtree(tmp_truth, ignore_errors=True)
         raise

@@ -120,7 +120,9 @@ def _posture(
     h = 1.0 / fps
     speed = np.linalg.norm(v, axis=2)
     stride_len = 0.9 * height_m[None, :]
-    phase = rng.uniform(0, 2 * math.pi, n)[None, :] + math.pi * np.cumsum(speed * h / stride_len, axis=0)
+    phase = np.asarray(rng.uniform(0, 2 * math.pi, n), dtype=float)[None, :] + math.pi * np.cumsum(
+        speed * h / stride_len, axis=0
+    )
     amp = np.clip(speed / 5.0, 0.0, 1.0)
     base = np.array([{"player": 0.12, "goalie": 0.42, "referee": 0.04}[r] for r in role])
     target = base[None, :] + 0.12 * np.clip(speed / 8.0, 0, 1) * (base[None, :] < 0.3)
@@ -288,8 +290,8 @@ class _GameSim:
                 a, b, _ = pairs[int(rng.integers(0, min(3, len(pairs))))]
                 m = self._inside((self.p[a] + self.p[b]) / 2 + rng.normal(0, 1.5, 2), 4.0)
                 sa, sb = float(rng.uniform(3.0, 8.0)), float(rng.uniform(2.5, 7.5))
-                ta = np.linalg.norm(m - self.p[a]) / sa
-                tb = np.linalg.norm(m - self.p[b]) / sb
+                ta = float(np.linalg.norm(m - self.p[a])) / sa
+                tb = float(np.linalg.norm(m - self.p[b])) / sb
                 tc = t + max(ta, tb, 0.8) + 0.3
                 ev = _Event("collision", (a, b), tc + 1.2, m, (sa, sb), tc)
             else:

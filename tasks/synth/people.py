@@ -10,6 +10,7 @@ feet sideways and backwards (wider box), the crouch bends the knees and leans th
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -18,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tasks.synth.camera import Camera
-from tasks.synth.scene import NEAR_M, SHIFT, project, to_cv
+from tasks.synth.scene import NEAR_M, SHIFT, camera_matrices, project, to_cv
 
 FloatArray = npt.NDArray[np.float64]
 U8Array = npt.NDArray[np.uint8]
@@ -36,6 +37,7 @@ class BodyStyle:
     helmet: BGR
     gloves: BGR
     stick_side: float  # +1 left-handed (stick on the left), -1 right
+    number: int = 0  # jersey number on back and chest (0: none)
 
 
 @dataclass(frozen=True)
@@ -51,86 +53,129 @@ class BodyPose:
     crouch: float
 
 
-_Prim = tuple[str, FloatArray, BGR, bool]  # kind ("box" (8,3) | "ball" (2,3) | "line" (2,3)), pts, colour, in id buffer
-
-
-def _box(p0: FloatArray, p1: FloatArray, w1: float, w2: float, side: FloatArray) -> FloatArray:
-    """8 corners of a box around segment p0→p1, half-widths w1 (towards ``side``) and w2."""
+def _boxes(p0: FloatArray, p1: FloatArray, w1: FloatArray, w2: FloatArray, side: FloatArray) -> FloatArray:
+    """(N, 8, 3) corners of boxes around segments p0→p1 (N, 3), half-widths w1 (towards
+    ``side``) and w2 (N,)."""
     d = p1 - p0
-    e1 = side - d * (np.dot(side, d) / max(np.dot(d, d), 1e-12))
-    e1 /= max(float(np.linalg.norm(e1)), 1e-9)
-    e2 = np.cross(d, e1)
-    e2 /= max(float(np.linalg.norm(e2)), 1e-9)
-    e1, e2 = e1 * w1, e2 * w2
-    return np.array([p0 + e1 + e2, p0 + e1 - e2, p0 - e1 + e2, p0 - e1 - e2,
-                     p1 + e1 + e2, p1 + e1 - e2, p1 - e1 + e2, p1 - e1 - e2])
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    e1 = side - d * (np.einsum("ij,ij->i", side, d) / dd)[:, None]
+    e1 /= np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-9)
+    e2 = np.stack([d[:, 1] * e1[:, 2] - d[:, 2] * e1[:, 1], d[:, 2] * e1[:, 0] - d[:, 0] * e1[:, 2],
+                   d[:, 0] * e1[:, 1] - d[:, 1] * e1[:, 0]], axis=1)
+    e2 /= np.maximum(np.linalg.norm(e2, axis=1, keepdims=True), 1e-9)
+    a, b = e1 * w1[:, None], e2 * w2[:, None]
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float)
+    off = signs[:, 0, None, None] * a[None] + signs[:, 1, None, None] * b[None]  # (4, N, 3)
+    corners = np.concatenate([p0[None] + off, p1[None] + off], axis=0)  # (8, N, 3)
+    return np.asarray(corners.transpose(1, 0, 2), dtype=float)
 
 
-def body_primitives(pose: BodyPose, style: BodyStyle) -> list[_Prim]:
-    """The 3-D primitives of one body (world metres)."""
-    H = pose.height_m
-    c = np.array([pose.x_m, pose.y_m, 0.0])
-    f = np.array([math.cos(pose.heading_rad), math.sin(pose.heading_rad), 0.0])
-    s = np.array([-f[1], f[0], 0.0])
-    z = np.array([0.0, 0.0, 1.0])
-    cr = pose.crouch
-    goalie = style.role == "goalie"
-    ref = style.role == "referee"
+@dataclass(frozen=True)
+class _Part:
+    """One primitive for all N bodies: ``kind`` box (pts (N, 8, 3)), ball (pts (N, 2, 3): centre
+    and a point on the surface) or line (pts (N, 2, 3)); colour per body; drawn where ``mask``."""
+
+    kind: str
+    pts: FloatArray
+    colours: list[BGR]
+    in_id: bool
+    mask: npt.NDArray[np.bool_]
+
+
+def body_parts(poses: list[BodyPose], styles: list[BodyStyle]) -> list[_Part]:
+    """The 3-D primitives of N bodies (world metres), vectorised over the bodies."""
+    n = len(poses)
+    x = np.array([p.x_m for p in poses])
+    y = np.array([p.y_m for p in poses])
+    th = np.array([p.heading_rad for p in poses])
+    H = np.array([p.height_m for p in poses])
+    cr = np.array([p.crouch for p in poses])
+    phi = np.array([p.stride_phase for p in poses])
+    amp = np.array([p.stride_amp for p in poses]) * 0.2 * H
+    raw_amp = np.array([p.stride_amp for p in poses])
+    goalie = np.array([st.role == "goalie" for st in styles])
+    ref = np.array([st.role == "referee" for st in styles])
+    stick_side = np.array([st.stick_side for st in styles])
+    z = np.array([0.0, 0.0, 1.0])[None, :]
+    c = np.c_[x, y, np.zeros(n)]
+    f = np.c_[np.cos(th), np.sin(th), np.zeros(n)]
+    s = np.c_[-np.sin(th), np.cos(th), np.zeros(n)]
+    Hc = H[:, None]
     leg = 0.47 * H
     hip_h = leg * (1 - 0.42 * cr)
-    lean = (0.15 if ref else 0.3) + 0.9 * cr
-    torso = 0.3 * H
-    hip = c + z * hip_h - f * 0.04 * H * cr
-    shoulder = hip + torso * (math.cos(lean) * z + math.sin(lean) * f)
-    head = shoulder + 0.11 * H * (math.cos(lean * 0.5) * z + math.sin(lean * 0.5) * f)
-    phi, amp = pose.stride_phase, pose.stride_amp * 0.2 * H
-    stance = (0.16 if goalie else 0.085) * H
-    feet = []
+    lean = np.where(ref, 0.15, 0.3) + 0.9 * cr
+    hip = c + z * hip_h[:, None] - f * (0.04 * H * cr)[:, None]
+    shoulder = hip + (0.3 * H)[:, None] * (np.cos(lean)[:, None] * z + np.sin(lean)[:, None] * f)
+    head = shoulder + (0.11 * H)[:, None] * (np.cos(lean * 0.5)[:, None] * z + np.sin(lean * 0.5)[:, None] * f)
+    stance = np.where(goalie, 0.16, 0.085) * H
+    pad = np.where(goalie, 0.075, 0.045) * H
+    parts: list[_Part] = []
+    every = np.ones(n, dtype=bool)
+
+    def cols(attr: str) -> list[BGR]:
+        return [getattr(st, attr) for st in styles]
+
+    black = [(25, 25, 25)] * n
     for sign, ph in ((1.0, phi), (-1.0, phi + math.pi)):
-        push = max(0.0, math.sin(ph))
-        lift = 0.06 * H * max(0.0, -math.sin(ph)) * pose.stride_amp
-        foot = c + s * sign * (stance + amp * push) - f * (0.6 * amp * math.cos(ph)) + z * lift
-        feet.append(foot)
-    prims: list[_Prim] = []
-    pad = 0.075 * H if goalie else 0.045 * H
-    for sign, foot in zip((1.0, -1.0), feet, strict=True):
-        hip_j = hip + s * sign * 0.075 * H
-        ankle = foot + z * 0.07 * H
-        knee = (hip_j + ankle) / 2 + f * 0.11 * H * (cr + 0.35)
-        prims.append(("box", _box(foot - f * 0.11 * H + z * 0.02, foot + f * 0.11 * H + z * 0.02, 0.035, 0.04, s),
-                      (25, 25, 25), True))
-        prims.append(("box", _box(ankle, knee, pad, pad, s), style.socks, True))
-        prims.append(("box", _box(knee, hip_j, 0.06 * H, 0.06 * H, s), style.pants, True))
-    prims.append(("box", _box(hip - z * 0.04 * H, hip + z * 0.1 * H, 0.13 * H, 0.085 * H, s), style.pants, True))
-    tw = (0.23 if goalie else 0.185) * H
-    prims.append(("box", _box(hip + z * 0.06 * H, shoulder, tw, 0.1 * H, s), style.jersey, True))
-    if ref:
+        push = np.maximum(0.0, np.sin(ph))
+        lift = 0.06 * H * np.maximum(0.0, -np.sin(ph)) * raw_amp
+        foot = c + s * (sign * (stance + amp * push))[:, None] - f * (0.6 * amp * np.cos(ph))[:, None] + z * lift[:, None]
+        hip_j = hip + s * (sign * 0.075 * H)[:, None]
+        ankle = foot + z * (0.07 * H)[:, None]
+        knee = (hip_j + ankle) / 2 + f * (0.11 * H * (cr + 0.35))[:, None]
+        skate_half = f * (0.11 * H)[:, None]
+        parts.append(_Part("box", _boxes(foot - skate_half + z * 0.04, foot + skate_half + z * 0.04,
+                                         np.full(n, 0.035), np.full(n, 0.04), s), black, True, every))
+        parts.append(_Part("box", _boxes(ankle, knee, pad, pad, s), cols("socks"), True, every))
+        parts.append(_Part("box", _boxes(knee, hip_j, 0.06 * H, 0.06 * H, s), cols("pants"), True, every))
+    parts.append(_Part("box", _boxes(hip - z * (0.04 * Hc), hip + z * (0.1 * Hc), 0.13 * H, 0.085 * H, s),
+                       cols("pants"), True, every))
+    tw = np.where(goalie, 0.23, 0.185) * H
+    torso_lo = hip + z * (0.06 * Hc)
+    parts.append(_Part("box", _boxes(torso_lo, shoulder, tw, 0.1 * H, s), cols("jersey"), True, every))
+    if ref.any():
+        stripe = [(20, 20, 20)] * n
         for off in (-0.12, -0.04, 0.04, 0.12):
-            lo = hip + z * 0.06 * H + s * off * H
-            hi = shoulder + s * off * H
-            prims.append(("box", _box(lo, hi, 0.022 * H, 0.103 * H, s), (20, 20, 20), True))
-    hand_f = (0.3 if not ref else 0.05) * H
+            lo = torso_lo + s * (off * Hc)
+            hi = shoulder + s * (off * Hc)
+            parts.append(_Part("box", _boxes(lo, hi, 0.022 * H, 0.103 * H, s), stripe, True, ref))
+    hand_f = np.where(ref, 0.05, 0.3) * H
     hands = []
     for sign in (1.0, -1.0):
-        sh = shoulder + s * sign * 0.17 * H
-        hand = shoulder + f * hand_f - z * 0.22 * H + s * sign * (0.1 * H if not ref else 0.2 * H)
-        if ref:
-            hand = hand - f * 0.05 * H
+        sh = shoulder + s * (sign * 0.17 * Hc)
+        hand = (shoulder + f * hand_f[:, None] - z * (0.22 * Hc)
+                + s * (sign * np.where(ref, 0.2, 0.1) * H)[:, None] - f * np.where(ref, 0.05 * H, 0.0)[:, None])
         hands.append(hand)
-        prims.append(("box", _box(sh, hand, 0.045 * H, 0.045 * H, s), style.jersey, True))
-        if ref:
+        parts.append(_Part("box", _boxes(sh, hand, 0.045 * H, 0.045 * H, s), cols("jersey"), True, every))
+        if ref.any():
             mid = (sh + hand) / 2
-            prims.append(("box", _box(mid - (hand - sh) * 0.12, mid + (hand - sh) * 0.12, 0.047 * H, 0.047 * H, s),
-                          (20, 20, 20), True))
-        gw = (0.075 if goalie else 0.05) * H
-        prims.append(("box", _box(hand - f * 0.02, hand + f * 0.06 * H, gw, gw, s), style.gloves, True))
-    prims.append(("ball", np.array([head, head + z * 0.085 * H]), style.helmet, True))
-    if not ref:
-        top = hands[0] if style.stick_side > 0 else hands[1]
-        blade = c + f * (0.5 * H) + s * style.stick_side * 0.25 * H + z * 0.03
-        prims.append(("line", np.array([top + z * 0.05, blade]), (40, 55, 70), False))
-        prims.append(("line", np.array([blade, blade + s * style.stick_side * 0.2 + f * 0.05]), (30, 30, 30), False))
-    return prims
+            parts.append(_Part("box", _boxes(mid - (hand - sh) * 0.12, mid + (hand - sh) * 0.12, 0.047 * H, 0.047 * H, s),
+                               [(20, 20, 20)] * n, True, ref))
+        gw = np.where(goalie, 0.075, 0.05) * H
+        parts.append(_Part("box", _boxes(hand - f * 0.02, hand + f * (0.06 * Hc), gw, gw, s), cols("gloves"), True, every))
+    parts.append(_Part("ball", np.stack([head, head + z * (0.085 * Hc)], axis=1), cols("helmet"), True, every))
+    # number panels: back (seen from behind: the body's left on the viewer's left) and chest
+    up = shoulder - torso_lo
+    up /= np.maximum(np.linalg.norm(up, axis=1, keepdims=True), 1e-9)
+    mid = (torso_lo + shoulder) / 2 + up * (0.02 * Hc)
+    numbered = np.array([st.number > 0 for st in styles])
+    depth_off = f * (0.1 * Hc + 0.01)
+    bw, bh_ = s * (0.12 * Hc), up * (0.1 * Hc)
+    cw, ch_ = s * (0.08 * Hc), up * (0.07 * Hc)
+    back = mid - depth_off
+    front = mid + depth_off + up * (0.03 * Hc)
+    # corners TL, TR, BR, BL as the viewer sees them: from behind the body's left (+s) is on the
+    # viewer's left; from the front it is on the viewer's right
+    panel = np.stack([back + bw + bh_, back - bw + bh_, back - bw - bh_, back + bw - bh_,
+                      front - cw + ch_, front + cw + ch_, front + cw - ch_, front - cw - ch_], axis=1)
+    parts.append(_Part("panel", panel, cols("jersey"), False, numbered))
+    top = np.where((stick_side > 0)[:, None], hands[0], hands[1])
+    blade = c + f * (0.5 * Hc) + s * (stick_side * 0.25 * H)[:, None] + z * 0.03
+    sticks = ~ref
+    parts.append(_Part("line", np.stack([top + z * 0.05, blade], axis=1), [(40, 55, 70)] * n, False, sticks))
+    parts.append(_Part("line", np.stack([blade, blade + s * (stick_side * 0.2)[:, None] + f * 0.05], axis=1),
+                       [(30, 30, 30)] * n, False, sticks))
+    return parts
 
 
 @dataclass
@@ -142,35 +187,41 @@ class DrawnBody:
     bbox: tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive) of the unclipped full extent
 
 
-def _prim_polys(prims: list[_Prim], cam: Camera) -> list[tuple[str, npt.NDArray[np.int32], BGR, bool, float, int]] | None:
-    """Project primitives; (kind, cv points, colour, in_id, depth, thickness/radius)."""
-    P = cam.P
-    allpts = np.concatenate([p[1] for p in prims])
-    uv, depth = project(P, allpts)
-    if (depth < NEAR_M).any():
-        return None
-    out = []
-    i = 0
-    for kind, pts, colour, in_id in prims:
-        k = len(pts)
-        puv, pd = uv[i : i + k], depth[i : i + k]
-        i += k
-        dmean = float(pd.mean())
-        if kind == "box":
-            hull = cv2.convexHull(to_cv(puv).reshape(-1, 1, 2))
-            out.append((kind, hull, colour, in_id, dmean, 0))
-        elif kind == "ball":
-            rad = float(np.linalg.norm(puv[1] - puv[0]))
-            out.append((kind, to_cv(puv[:1]), colour, in_id, dmean, max(1, round(rad * (1 << SHIFT)))))
-        else:
-            thick = max(1, round(0.03 * cam.focal_px / dmean))
-            out.append((kind, to_cv(puv), colour, in_id, dmean, thick))
-    out.sort(key=lambda t: -t[4])
-    return out
+_Poly = tuple[str, npt.NDArray[np.int32], BGR, bool, float, int]
+#: index of the torso among :func:`body_parts` (legs 0–5, pants 6, torso 7)
+TORSO_PART = 7
 
 
-def _draw(img: U8Array, polys: list[tuple[str, npt.NDArray[np.int32], BGR, bool, float, int]],
-          colour_override: int | None, aa: bool, offset: tuple[int, int] = (0, 0)) -> None:
+@functools.lru_cache(maxsize=256)
+def number_texture(number: int, jersey: BGR) -> U8Array:
+    """A jersey-coloured square with the number in a contrasting ink (48 × 48 px)."""
+    tex = np.empty((48, 48, 3), np.uint8)
+    tex[:] = jersey
+    ink = (30, 30, 30) if sum(jersey) > 3 * 128 else (240, 240, 240)
+    text = str(number)
+    (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_DUPLEX, 1.0, 3)
+    scale = min(44.0 / tw, 38.0 / th)
+    (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_DUPLEX, scale, 3)
+    cv2.putText(tex, text, ((48 - tw) // 2, (48 + th) // 2), cv2.FONT_HERSHEY_DUPLEX, scale, ink, 3, cv2.LINE_AA)
+    return tex
+
+
+_NUMBER_SRC = np.array([[-0.5, -0.5], [47.5, -0.5], [47.5, 47.5], [-0.5, 47.5]], np.float32)
+
+
+def _draw_panel(img: U8Array, pts: npt.NDArray[np.int32], jersey: BGR, number: int) -> None:
+    uv = pts.reshape(4, 2).astype(np.float64) / (1 << SHIFT)  # cv2 pixel-centre coordinates
+    hgt, wid = img.shape[:2]
+    x0, y0 = max(int(np.floor(uv[:, 0].min())), 0), max(int(np.floor(uv[:, 1].min())), 0)
+    x1, y1 = min(int(np.ceil(uv[:, 0].max())) + 1, wid), min(int(np.ceil(uv[:, 1].max())) + 1, hgt)
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        return
+    M = cv2.getPerspectiveTransform(_NUMBER_SRC, (uv - np.array([x0, y0])).astype(np.float32))
+    cv2.warpPerspective(number_texture(number, jersey), M, (x1 - x0, y1 - y0), dst=img[y0:y1, x0:x1],
+                        flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+
+
+def _draw(img: U8Array, polys: list[_Poly], colour_override: int | None, aa: bool, offset: tuple[int, int] = (0, 0)) -> None:
     line = cv2.LINE_AA if aa else cv2.LINE_8
     ox, oy = offset[0] * (1 << SHIFT), offset[1] * (1 << SHIFT)
     for kind, pts, colour, in_id, _, extra in polys:
@@ -180,6 +231,8 @@ def _draw(img: U8Array, polys: list[tuple[str, npt.NDArray[np.int32], BGR, bool,
         shifted = pts - np.array([ox, oy], dtype=np.int32) if (ox or oy) else pts
         if kind == "box":
             cv2.fillConvexPoly(img, shifted, col, line, SHIFT)
+        elif kind == "panel":
+            _draw_panel(img, shifted, colour, extra)
         elif kind == "ball":
             cx, cy = (int(v) for v in shifted.reshape(-1)[:2])
             cv2.circle(img, (cx, cy), extra, col, -1, line, SHIFT)
@@ -188,28 +241,32 @@ def _draw(img: U8Array, polys: list[tuple[str, npt.NDArray[np.int32], BGR, bool,
             cv2.line(img, (int(p[0, 0]), int(p[0, 1])), (int(p[1, 0]), int(p[1, 1])), col, extra, line, SHIFT)
 
 
-def draw_shadow(img: U8Array, cam: Camera, pose: BodyPose, darkness: float) -> None:
-    """A soft contact shadow on the ice under the body (drawn before any body)."""
+def draw_shadows(img: U8Array, cam: Camera, poses: list[BodyPose], darkness: float) -> None:
+    """Contact shadows on the ice under the bodies (drawn before any body)."""
+    if not poses or darkness <= 0:
+        return
     t = np.linspace(0, 2 * math.pi, 14, endpoint=False)
-    r = pose.height_m * np.array([0.3, 0.2])
-    c, s = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
-    ex = np.stack([r[0] * np.cos(t), r[1] * np.sin(t)], axis=1)
-    xy = np.stack([pose.x_m + c * ex[:, 0] - s * ex[:, 1], pose.y_m + s * ex[:, 0] + c * ex[:, 1], np.zeros(len(t))], axis=1)
-    uv, depth = project(cam.P, xy)
-    if (depth < NEAR_M).any():
-        return
-    pts = to_cv(uv)
-    x0, y0 = np.floor(uv.min(axis=0)).astype(int) - 1
-    x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 2
+    H = np.array([p.height_m for p in poses])
+    th = np.array([p.heading_rad for p in poses])
+    ex = np.stack([np.cos(t), np.sin(t)], axis=1)[None] * (H[:, None, None] * np.array([0.3, 0.2]))
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    x = np.array([p.x_m for p in poses])[:, None] + c * ex[:, :, 0] - s * ex[:, :, 1]
+    y = np.array([p.y_m for p in poses])[:, None] + s * ex[:, :, 0] + c * ex[:, :, 1]
+    uv, depth = project(camera_matrices(cam)[0], np.stack([x, y, np.zeros_like(x)], axis=2))
     hgt, wid = img.shape[:2]
-    x0c, y0c, x1c, y1c = max(x0, 0), max(y0, 0), min(x1, wid), min(y1, hgt)
-    if x1c <= x0c or y1c <= y0c:
-        return
-    mask = np.zeros((y1c - y0c, x1c - x0c), np.uint8)
-    cv2.fillConvexPoly(mask, pts - np.array([x0c * 16, y0c * 16], dtype=np.int32), 255, cv2.LINE_AA, SHIFT)
-    roi = img[y0c:y1c, x0c:x1c]
-    k = (1.0 - darkness * mask.astype(np.float32) / 255.0)[:, :, None]
-    roi[:] = (roi * k).astype(np.uint8)
+    for i in range(len(poses)):
+        if (depth[i] < NEAR_M).any():
+            continue
+        x0, y0 = (int(v) for v in np.floor(uv[i].min(axis=0)) - 1)
+        x1, y1 = (int(v) for v in np.ceil(uv[i].max(axis=0)) + 2)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, wid), min(y1, hgt)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.fillConvexPoly(mask, to_cv(uv[i]) - np.array([x0 << SHIFT, y0 << SHIFT], dtype=np.int32), 255,
+                           cv2.LINE_8, SHIFT)
+        roi = img[y0:y1, x0:x1]
+        cv2.copyTo(cv2.convertScaleAbs(roi, alpha=1.0 - darkness), mask, roi)
 
 
 def draw_bodies(
@@ -219,32 +276,80 @@ def draw_bodies(
     poses: list[BodyPose],
     styles: list[BodyStyle],
 ) -> list[DrawnBody | None]:
-    """Draw every body far to near into ``img`` and ``idbuf``; per body its full pixel count.
+    """Draw every body far to near into ``img`` and ``idbuf`` (value = index + 1); per body its
+    full pixel count.
 
     Returns one entry per pose: None where the body is behind the camera or entirely outside
     the image, else its unclipped extent and the number of pixels it covers when drawn alone
     (the denominator of the visibility).
     """
+    n = len(poses)
+    out: list[DrawnBody | None] = [None] * n
+    if n == 0:
+        return out
     hgt, wid = img.shape[:2]
-    R, ctr = cam.R, cam.centre
-    depth = [float((np.array([p.x_m, p.y_m, p.height_m * 0.5]) - ctr) @ R[2]) for p in poses]
-    order = sorted(range(len(poses)), key=lambda i: -depth[i])
-    out: list[DrawnBody | None] = [None] * len(poses)
-    for i in order:
-        polys = _prim_polys(body_primitives(poses[i], styles[i]), cam)
-        if polys is None:
+    parts = body_parts(poses, styles)
+    P, R, _ = camera_matrices(cam)
+    projected = []
+    n_behind = np.zeros(n, dtype=bool)
+    torso_depth = np.zeros(n)
+    lo = np.full((n, 2), np.inf)
+    hi = np.full((n, 2), -np.inf)
+    for part in parts:
+        uv, depth = project(P, part.pts)  # (N, K, 2), (N, K)
+        n_behind |= part.mask & (depth < NEAR_M).any(axis=1)
+        if part.kind == "box":
+            plo, phi = uv.min(axis=1), uv.max(axis=1)
+            rad = np.zeros(n)
+        elif part.kind == "ball":
+            rad = np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1)
+        elif part.kind == "panel":
+            rad = np.zeros(n)
+            plo, phi = uv[:, 0] - rad[:, None], uv[:, 0] + rad[:, None]
+        else:
+            rad = np.zeros(n)
+            plo, phi = lo, hi  # lines (sticks) do not count in the body's extent
+        if part.kind not in ("line", "panel"):
+            lo = np.where(part.mask[:, None], np.minimum(lo, plo), lo)
+            hi = np.where(part.mask[:, None], np.maximum(hi, phi), hi)
+        mean_depth = np.where(np.isfinite(depth).all(axis=1), depth.mean(axis=1), 0.0)
+        if part is parts[TORSO_PART]:
+            torso_depth = mean_depth
+        projected.append((to_cv(uv), mean_depth.tolist(), rad.tolist()))
+    centre = np.c_[[p.x_m for p in poses], [p.y_m for p in poses], [0.5 * p.height_m for p in poses]]
+    body_depth = (centre - cam.centre) @ R[2]
+    focal = cam.focal_px
+    for i in np.argsort(-body_depth, kind="stable"):
+        if n_behind[i]:
             continue
-        body_pts = np.concatenate([p[1].reshape(-1, 2) for p in polys if p[3]])
-        rad = max([p[5] for p in polys if p[0] == "ball"] + [0])
-        lo = np.floor((body_pts.min(axis=0) - rad) / (1 << SHIFT)).astype(int) - 1
-        hi = np.ceil((body_pts.max(axis=0) + rad) / (1 << SHIFT)).astype(int) + 2
-        if hi[0] <= 0 or hi[1] <= 0 or lo[0] >= wid or lo[1] >= hgt:
+        if hi[i, 0] + 2 <= 0 or hi[i, 1] + 2 <= 0 or lo[i, 0] - 1 >= wid or lo[i, 1] - 1 >= hgt:
             continue
+        polys: list[_Poly] = []
+        for part, (pcv, mdepth, rads) in zip(parts, projected, strict=True):
+            if not part.mask[i]:
+                continue
+            d = mdepth[i]
+            if part.kind == "box":
+                hull = cv2.convexHull(pcv[i].reshape(-1, 1, 2))
+                polys.append(("box", hull, part.colours[i], part.in_id, d, 0))
+            elif part.kind == "ball":
+                polys.append(("ball", pcv[i, :1], part.colours[i], part.in_id, d, max(1, round(rads[i] * (1 << SHIFT)))))
+            elif part.kind == "panel":
+                seen_back = float(np.dot(cam.centre - centre[i], -np.array([math.cos(poses[i].heading_rad),
+                                                                          math.sin(poses[i].heading_rad), 0.0]))) > 0
+                quad = pcv[i, :4] if seen_back else pcv[i, 4:]
+                polys.append(("panel", quad, part.colours[i], False, torso_depth[i] - 1e-3, styles[i].number))
+            else:
+                polys.append(("line", pcv[i], part.colours[i], part.in_id, d, max(1, round(0.03 * focal / d))))
+        lo_i, hi_i = lo[i], hi[i]
+        x0, y0 = math.floor(lo_i[0]) - 1, math.floor(lo_i[1]) - 1
+        x1, y1 = math.ceil(hi_i[0]) + 2, math.ceil(hi_i[1]) + 2
+        polys.sort(key=lambda t: -t[4])
         _draw(img, polys, None, True)
-        _draw(idbuf, polys, i + 1, False)
-        scratch = np.zeros((int(hi[1] - lo[1]), int(hi[0] - lo[0])), np.uint8)
-        _draw(scratch, polys, 1, False, (int(lo[0]), int(lo[1])))
-        out[i] = DrawnBody(i, int(np.count_nonzero(scratch)), (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])))
+        _draw(idbuf, polys, int(i) + 1, False)
+        scratch = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        _draw(scratch, polys, 1, False, (x0, y0))
+        out[i] = DrawnBody(int(i), int(np.count_nonzero(scratch)), (x0, y0, x1, y1))
     return out
 
 

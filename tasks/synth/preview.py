@@ -36,12 +36,13 @@ def overlay(frame: U8Array, truth: FrameTruth, cfg: ClipConfig) -> U8Array:
             if ok:
                 run.append(p)
             elif len(run) > 1:
-                cv2.polylines(img, [np.int32(np.array(run) - 0.5)], False, (0, 255, 0), 1, cv2.LINE_AA)
+                cv2.polylines(img, [np.asarray(np.array(run) - 0.5, dtype=np.int32)], False, (0, 255, 0), 1, cv2.LINE_AA)
                 run = []
             else:
                 run = []
         if len(run) > 1:
-            cv2.polylines(img, [np.int32(np.array(run) - 0.5)], m.closed and good.all(), (0, 255, 0), 1, cv2.LINE_AA)
+            closed = bool(m.closed and good.all())
+            cv2.polylines(img, [np.asarray(np.array(run) - 0.5, dtype=np.int32)], closed, (0, 255, 0), 1, cv2.LINE_AA)
     for uv, vis in zip(truth.lm_uv, truth.lm_visible, strict=True):
         if not np.isfinite(uv).all() or not (0 <= uv[0] < wid and 0 <= uv[1] < hgt):
             continue
@@ -74,7 +75,7 @@ def contact_sheet(frames: list[tuple[U8Array, FrameTruth]], cfg: ClipConfig, til
         shown = overlay(img, truth, cfg) if overlays else img
         scale = tile_width / img.shape[1]
         size = (tile_width, max(1, round(img.shape[0] * scale)))
-        tiles.append(cv2.resize(shown, size, interpolation=cv2.INTER_AREA))
+        tiles.append(np.asarray(cv2.resize(shown, size, interpolation=cv2.INTER_AREA), dtype=np.uint8))
     if not tiles:
         return np.zeros((32, tile_width, 3), np.uint8)
     if len(tiles) % 2:

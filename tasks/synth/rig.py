@@ -38,9 +38,9 @@ class RigPlacement:
 
 
 def _fixed_hfov(rink: RinkTemplate, x: float, y: float, width: int, height: int) -> float:
-    """Horizontal FOV that frames both end-zone circles (and the goal lines) at pan 0."""
-    reach_x = rink.goal_line_x_m + 1.0
-    near_y = -rink.spot_offset_y_m - rink.faceoff_circle_radius_m
+    """Horizontal FOV that frames both near end-zone circles (study regions A and B) at pan 0."""
+    reach_x = rink.end_spot_x_m + rink.faceoff_circle_radius_m
+    near_y = -rink.spot_offset_y_m
     ang = math.atan2(reach_x - abs(x), near_y - y)
     return min(2 * ang * 1.04, math.radians(118))
 
@@ -49,7 +49,7 @@ def placement(cfg: ClipConfig, rng: np.random.Generator) -> RigPlacement:
     """Draw the camera's stand position and base field of view for ``cfg.camera``."""
     rink = cfg.rink
     if cfg.camera == "fixed":  # a wide fixed camera sits high and far back to see the whole rink
-        dist, z = float(rng.uniform(14.0, 20.0)), float(rng.uniform(10.0, 15.0))
+        dist, z = float(rng.uniform(16.0, 20.0)), float(rng.uniform(10.0, 15.0))
     else:
         dist, z = float(rng.uniform(8.0, 20.0)), float(rng.uniform(8.0, 15.0))
     y = -(rink.half_width_m + dist)
@@ -79,19 +79,24 @@ def camera_path(cfg: ClipConfig, focus_xy_m: FloatArray, rng: np.random.Generato
     h = 1.0 / cfg.fps
     cams: list[Camera] = []
     if cfg.camera == "fixed":
-        # tilt so the near boards' top sits low in the frame (at 85 % of its height) and the
-        # far stands fill the top, as a wide broadcast view does
-        pan = math.atan2(-rig.x_m, -rig.y_m) * 0.0
+        # tilt so the ice band (near boards' top to far boards' top) sits just below the
+        # image centre: stands above it, the near seats below, as a wide view shows them
+        pan = 0.0
         near_angle = math.atan2(rig.z_m - rink.board_height_m, -rink.half_width_m - rig.y_m)
-        tilt = near_angle - math.atan(0.35 * cfg.height / focal0)
+        far_angle = math.atan2(rig.z_m - rink.board_height_m, rink.half_width_m - rig.y_m)
+        tilt = 0.5 * (near_angle + far_angle) - math.atan(0.08 * cfg.height / focal0)
         for _ in range(f):
             cams.append(Camera(rig.x_m, rig.y_m, rig.z_m, pan, tilt, focal0, cfg.width, cfg.height))
         return cams
     lim_x = rink.half_length_m - (9.0 if cfg.camera == "panning" else 4.0)
-    target = focus_xy_m.copy()
+    omega = float(rng.uniform(1.6, 2.6)) if cfg.camera == "panning" else float(rng.uniform(2.2, 3.2))
+    # operators anticipate: lead the target by part of the smoother's steady-state lag (2/ω)
+    # (fully in study3, where one skater must stay framed; half in games, which keeps a lag)
+    lead = (1.0 if cfg.scenario == "study3" else 0.5) * 2.0 / omega
+    vel = np.gradient(focus_xy_m, h, axis=0) if f > 1 else np.zeros_like(focus_xy_m)
+    target = focus_xy_m + lead * vel
     target[:, 0] = np.clip(target[:, 0], -lim_x, lim_x)
     target[:, 1] = np.clip(target[:, 1], -rink.half_width_m + 3, rink.half_width_m - 3)
-    omega = float(rng.uniform(1.6, 2.6)) if cfg.camera == "panning" else float(rng.uniform(2.2, 3.2))
     aim_z = 0.3 if cfg.camera == "panning" else 0.6
     look_y_bias = 2.0 if cfg.camera == "panning" else 0.0
     pan, tilt = _look_angles(rig.x_m, rig.y_m, rig.z_m, target[0, 0], target[0, 1] + look_y_bias, aim_z)

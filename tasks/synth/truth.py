@@ -76,7 +76,7 @@ class FrameTruth:
 
     def __post_init__(self) -> None:
         n, m = len(self.object_id), len(self.lm_name)
-        shapes = {
+        shapes: dict[str, tuple[Any, tuple[int, ...]]] = {
             "H_image_to_rink": (self.H_image_to_rink, (3, 3)),
             "xy_m": (self.xy_m, (n, 2)),
             "v_mps": (self.v_mps, (n, 2)),
@@ -158,9 +158,9 @@ class TruthTables:
         for name, value in zip(H_COLUMNS, ft.H_image_to_rink.reshape(-1), strict=True):
             c[name].append(float(value))
         cam = ft.camera
-        for name, value in (("cam_x_m", cam.x_m), ("cam_y_m", cam.y_m), ("cam_z_m", cam.z_m),
-                            ("pan_rad", cam.pan_rad), ("tilt_rad", cam.tilt_rad), ("focal_px", cam.focal_px)):
-            c[name].append(float(value))
+        for name, v in (("cam_x_m", cam.x_m), ("cam_y_m", cam.y_m), ("cam_z_m", cam.z_m),
+                        ("pan_rad", cam.pan_rad), ("tilt_rad", cam.tilt_rad), ("focal_px", cam.focal_px)):
+            c[name].append(float(v))
         keep = np.flatnonzero(ft.in_frame)
         n = len(keep)
         self._obj.append({

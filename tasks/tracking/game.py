@@ -27,13 +27,13 @@ log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 COLUMNS = ["frame", "track_id", "player_id", "team", "role", "x1", "y1", "x2", "y2", "score",
-           "foot_u_px", "foot_v_px", "x_m", "y_m"]
+           "foot_u_px", "foot_v_px", "x_m", "y_m", "interpolated"]
 
 
 def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[np.float32] | None] | None,
                H: npt.ArrayLike | None, fps: float, config: TrackerConfig | None = None,
                stitch: StitchConfig | None | bool = True, roster: str | Path | pd.DataFrame | None = None,
-               ) -> pd.DataFrame:
+               max_interp_s: float = 0.5) -> pd.DataFrame:
     """Track one game.
 
     Args:
@@ -45,9 +45,13 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         stitch: True / a :class:`StitchConfig` to link fragments into ``player_id``; False to
             give every track its own ``player_id``.
         roster: optional CSV path or frame (player_id,name,team,number) adding name, number.
+        max_interp_s: gaps of a track up to this long (missed or occluded detections) are
+            filled by linear interpolation of the box; such rows have ``interpolated`` True and
+            ``score`` 0. 0 disables.
 
     Returns:
-        the tracks table (columns :data:`COLUMNS`, plus ``name``/``number`` with a roster);
+        the tracks table (columns :data:`COLUMNS` — the contract's plus ``interpolated`` —
+        and ``name``/``number`` with a roster);
         ``df.attrs["counters"]`` says what the tracker did with bad input.
     """
     F = len(detections)
@@ -113,6 +117,11 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     df["team"] = df["track_id"].map(votes["team"])
     df = df.drop(columns=["_role", "_team"])
 
+    df["interpolated"] = False
+    if max_interp_s > 0:
+        df = interpolate_gaps(df, max(1, round(max_interp_s * fps)), Hs)
+        counters["rows_interpolated"] = int(df["interpolated"].sum())
+
     # foot point and rink position
     df["foot_u_px"] = (df["x1"] + df["x2"]) / 2
     df["foot_v_px"] = df["y2"]
@@ -140,6 +149,48 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     df.attrs["counters"] = counters
     log.info("track_game: %d frames, %d tracks, counters %s", F, df["track_id"].nunique(), counters)
     return df
+
+
+def interpolate_gaps(df: pd.DataFrame, max_gap_frames: int, H: FloatArray | None = None) -> pd.DataFrame:
+    """Fill gaps of ≤ ``max_gap_frames`` missing frames inside each track (rows get
+    ``interpolated`` True, ``score`` 0).
+
+    Where ``H`` (F, 3, 3) holds homographies for the gap and both ends, the foot point is
+    interpolated on the ice and projected into each missing frame (so a camera pan during the
+    gap is followed); otherwise the box corners are interpolated in pixels. The box size is
+    always interpolated in pixels.
+    """
+    new = []
+    for tid, g in df.groupby("track_id", sort=False):
+        fr = g["frame"].to_numpy()
+        gaps = np.flatnonzero((np.diff(fr) > 1) & (np.diff(fr) <= max_gap_frames + 1))
+        if len(gaps) == 0:
+            continue
+        box = g[["x1", "y1", "x2", "y2"]].to_numpy(float)
+        for k in gaps:
+            a, b = fr[k], fr[k + 1]
+            missing = np.arange(a + 1, b)
+            w = ((missing - a) / (b - a))[:, None]
+            boxes = (1 - w) * box[k] + w * box[k + 1]
+            if H is not None and np.isfinite(H[a : b + 1]).all():
+                feet = np.array([[(box[k, 0] + box[k, 2]) / 2, box[k, 3]],
+                                 [(box[k + 1, 0] + box[k + 1, 2]) / 2, box[k + 1, 3]]])
+                ends = np.stack([apply_homography(H[a], feet[:1])[0], apply_homography(H[b], feet[1:])[0]])
+                if np.isfinite(ends).all():
+                    xy = (1 - w) * ends[0] + w * ends[1]
+                    for r, f in enumerate(missing):
+                        uv = apply_homography(np.linalg.inv(H[f]), xy[r : r + 1])[0]
+                        if np.isfinite(uv).all():
+                            bw = boxes[r, 2] - boxes[r, 0]
+                            bh = boxes[r, 3] - boxes[r, 1]
+                            boxes[r] = [uv[0] - bw / 2, uv[1] - bh, uv[0] + bw / 2, uv[1]]
+            new.append(pd.DataFrame({"frame": missing, "track_id": tid, "x1": boxes[:, 0], "y1": boxes[:, 1],
+                                     "x2": boxes[:, 2], "y2": boxes[:, 3], "score": 0.0,
+                                     "role": g["role"].iloc[0], "team": g["team"].iloc[0],
+                                     "interpolated": True}))
+    if not new:
+        return df
+    return pd.concat([df, *new], ignore_index=True).sort_values(["frame", "track_id"], ignore_index=True)
 
 
 def _mean_features(track_ids: npt.NDArray[np.int64], feats: FloatArray | None) -> dict[int, FloatArray]:

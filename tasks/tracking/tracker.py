@@ -73,10 +73,10 @@ class TrackerConfig:
             its track's appearance (its crop shows two people).
     """
 
-    alpha: float = 0.3
+    alpha: float = 0.5
     motion_weight: float = 0.3
     space: str = "rink"
-    high_score: float = 0.5
+    high_score: float = 0.35
     low_score: float = 0.1
     new_track_score: float = 0.6
     max_cost: float = 0.8
@@ -85,11 +85,11 @@ class TrackerConfig:
     max_lost_s: float = 3.0
     ema: float = 0.9
     gate_chi2: float = 9.21
-    rink_accel_std: float = 5.0
-    pixel_accel_std: float = 3.0
+    rink_accel_std: float = 8.0
+    pixel_accel_std: float = 6.0
     foot_rel_std: float = 0.05
     foot_min_std_px: float = 1.5
-    team_mismatch_cost: float = 1.0
+    team_mismatch_cost: float = 0.2
     feature_overlap_iou: float = 0.3
 
     def __post_init__(self) -> None:

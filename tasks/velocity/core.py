@@ -113,6 +113,21 @@ def estimate_noise_m(frames: npt.ArrayLike, xy_m: npt.ArrayLike) -> float:
     return max(np.sqrt(var), 1e-4)
 
 
+def _calibrate(frames: IntArray, xy: FloatArray, cov: FloatArray, finite: npt.NDArray[np.bool_]) -> FloatArray:
+    """Inflate modelled covariances when the track's own scatter (second differences) shows
+    more noise than they predict — e.g. per-frame homography jitter the model leaves out.
+    Never deflates (second differences miss slowly varying errors)."""
+    f = np.asarray(frames)
+    consecutive = (np.diff(f)[:-1] == 1) & (np.diff(f)[1:] == 1) if len(f) >= 3 else np.zeros(0, bool)
+    if consecutive.sum() < 5:
+        return cov
+    sigma = estimate_noise_m(f, xy)
+    model_var = float(np.median(np.trace(cov[finite], axis1=1, axis2=2))) / 2.0
+    if model_var <= 0 or sigma**2 <= model_var:
+        return cov
+    return cov * (sigma**2 / model_var)
+
+
 def _segments(frames: IntArray, max_gap: int) -> list[tuple[int, int]]:
     """[start, stop) index ranges of rows whose frame gaps are ≤ max_gap missing frames."""
     if len(frames) == 0:
@@ -192,6 +207,8 @@ def estimate_tracks(
             if len(cov) != len(xy):
                 raise VelocityError(f"track {tid}: {len(cov)} covariances for {len(xy)} positions")
             finite &= np.isfinite(cov).all(axis=(1, 2))
+            if cfg.calibrate_noise and finite.sum() >= 8:
+                cov = _calibrate(frames[finite], xy[finite], cov, finite)
         res = {
             "frames": frames,
             "xy": np.full((len(frames), 2), np.nan),
@@ -282,7 +299,7 @@ def _kalman_batched(
             z[j, :G] = np.nan_to_num(s.xy)
             R[j, :G] = np.where(s.observed[:, None, None], s.cov, np.eye(2))
             obs[j, :G] = s.observed
-        xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=cfg.q)
+        xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=cfg.q_value)
         for j, si in enumerate(batch):
             G = len(segs[si].observed)
             out[si] = (xs[j, :G, :2], xs[j, :G, 2:4], Ps[j, :G, 2:4, 2:4])
@@ -306,6 +323,12 @@ def estimate_track(
     return estimate_tracks([(frames, xy_m, cov_m2)], fps, config, [track_id], short=short)[0]
 
 
+def _cut_by_border(boxes: FloatArray, image_wh: tuple[int, int], border_px: float) -> npt.NDArray[np.bool_]:
+    """(N,) whether each box (N, 4) touches the left, right or bottom image edge."""
+    w, h = float(image_wh[0]), float(image_wh[1])
+    return np.asarray((boxes[:, 0] <= border_px) | (boxes[:, 2] >= w - border_px) | (boxes[:, 3] >= h - border_px))
+
+
 def _check_columns(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:
     missing = [c for c in cols if c not in df.columns]
     if missing:
@@ -321,6 +344,8 @@ def estimate_velocities(
     reproj_rmse_m: npt.ArrayLike | None = None,
     sigma_px: float = 2.0,
     foot_point: str = "bottom_centre",
+    image_wh: tuple[int, int] | None = None,
+    border_px: float = 2.0,
     short_tracks: str = "nan",
     nan_positions: str = "gap",
     **params: Any,
@@ -338,6 +363,9 @@ def estimate_velocities(
             it, x_m / y_m are used as given and the noise is estimated from each track.
         foot_point: ``bottom_centre`` (published), ``robust`` (stride-compensated) or
             ``tracker`` (the table's foot_u_px / foot_v_px).
+        image_wh: (width, height) px; with it, boxes cut by the left, right or bottom image
+            edge (within ``border_px``) give no foot point (treated as missing frames): the
+            skates are outside the picture, so the box bottom is not the contact point.
         short_tracks: ``nan`` (rows kept with NaN velocity, band ``unknown``) or ``raise``.
         nan_positions: ``gap`` (NaN rows are missing frames) or ``raise``.
         **params: :class:`VelocityConfig` fields (window_frames, polyorder, cutoff_hz, order,
@@ -389,6 +417,8 @@ def estimate_velocities(
                 _check_columns(g, ("x1", "y1", "x2", "y2"), f"tracks (foot_point='{foot_point}')")
                 boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
                 ok = np.isfinite(boxes).all(axis=1)
+                if image_wh is not None:
+                    ok &= ~_cut_by_border(boxes, image_wh, border_px)
                 uv = np.full((len(g), 2), np.nan)
                 if ok.any():
                     uv[ok] = foot_points(boxes[ok], foot_point)
@@ -398,6 +428,9 @@ def estimate_velocities(
             cov: npt.ArrayLike | None = position_covariance(J, sigma_px, None if rmse is None else rmse[fr])
         else:
             xy = g[["x_m", "y_m"]].to_numpy(dtype=float)
+            if image_wh is not None and all(c in g.columns for c in ("x1", "y1", "x2", "y2")):
+                cut = _cut_by_border(g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float), image_wh, border_px)
+                xy = np.where(cut[:, None], np.nan, xy)
             cov = None
         if nan_positions == "raise" and not np.isfinite(xy).all():
             bad = fr[~np.isfinite(xy).all(axis=1)][:5].tolist()

@@ -39,10 +39,13 @@ class VelocityConfig:
             default the odd number nearest 0.7 s). Ignored by ``butter`` and ``kalman``.
         polyorder: Savitzky–Golay polynomial order.
         cutoff_hz, order: Butterworth low-pass.
-        model: Kalman motion model ``cv`` or ``ca``; ``q`` its process-noise spectral density
-            (m²/s³ for cv, m²/s⁵ for ca).
+        model: Kalman motion model ``ca`` (constant acceleration, default) or ``cv``; ``q``
+            its process-noise spectral density (m²/s⁵ for ca, default 10; m²/s³ for cv,
+            default 1) — tuned on the oracle's study3 and game clips (docs/benchmarks/velocity.md).
         max_gap_frames: missing frames bridged inside a segment (interpolated for the linear
             filters, predicted by the Kalman filter); a longer gap splits the track.
+        calibrate_noise: inflate given position covariances to the track's measured scatter
+            (robust second differences) where that is larger (see ``core._calibrate``).
     """
 
     method: str = "kalman"
@@ -50,9 +53,10 @@ class VelocityConfig:
     polyorder: int = 2
     cutoff_hz: float = 1.5
     order: int = 2
-    model: str = "cv"
-    q: float = 3.0
+    model: str = "ca"
+    q: float | None = None
     max_gap_frames: int = 30
+    calibrate_noise: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -78,10 +82,17 @@ class VelocityConfig:
             raise InvalidArgumentError("order", self.order, "1..8")
         if self.model not in ("cv", "ca"):
             raise InvalidArgumentError("kalman model", self.model, "cv, ca")
-        if not self.q > 0:
+        if self.q is not None and not self.q > 0:
             raise InvalidArgumentError("q", self.q, "> 0")
         if self.max_gap_frames < 0:
             raise InvalidArgumentError("max_gap_frames", self.max_gap_frames, "≥ 0")
+
+    @property
+    def q_value(self) -> float:
+        """The process-noise density in use (the model's default when ``q`` is None)."""
+        if self.q is not None:
+            return float(self.q)
+        return 10.0 if self.model == "ca" else 1.0
 
     def window_for(self, fps: float) -> int:
         """The window length in frames this config uses at ``fps`` (0 for the Kalman smoother,

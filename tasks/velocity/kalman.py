@@ -53,6 +53,7 @@ def rts_smooth(
     q: float = 4.0,
     v0_sd_mps: float = 10.0,
     a0_sd_mps2: float = 5.0,
+    smooth: bool = True,
 ) -> tuple[FloatArray, FloatArray]:
     """Kalman filter + Rauch–Tung–Striebel smoother over batches of position sequences.
 
@@ -62,6 +63,7 @@ def rts_smooth(
         observed: (B, T) bool; the first step of each sequence must be observed.
         dt: seconds per step.
         model: ``cv`` or ``ca``; ``q`` its spectral density (see :func:`motion_model`).
+        smooth: False returns the causal (forward-filtered) states instead of the smoothed.
 
     Returns:
         ``(x, P)``: smoothed states (B, T, d) and covariances (B, T, d, d), d = 4 or 6.
@@ -104,6 +106,8 @@ def rts_smooth(
             IKH = eye[None] - K @ Hm[None]
             P[m] = IKH @ Pm @ IKH.transpose(0, 2, 1) + K @ Rk @ K.transpose(0, 2, 1)
         xf[:, k], Pf[:, k] = x, P
+    if not smooth:
+        return xf, Pf
     xs = xf.copy()
     Ps = Pf.copy()
     for k in range(T - 2, -1, -1):

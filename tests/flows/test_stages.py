@@ -64,7 +64,7 @@ def test_the_chunk_key_changes_with_the_chunk_config_only(tmp_path: Path) -> Non
     cache = ChunkCache(tmp_path)
     base = PipelineConfig(chunk=ChunkConfig(detector=None))
     assert stages.chunk_key(cache, job, base) == stages.chunk_key(cache, job, PipelineConfig(chunk=ChunkConfig(detector=None), velocity_window_frames=9))
-    assert stages.chunk_key(cache, job, base) != stages.chunk_key(cache, job, PipelineConfig(chunk=ChunkConfig(detector=None, registration_scale=1.0)))
+    assert stages.chunk_key(cache, job, base) != stages.chunk_key(cache, job, PipelineConfig(chunk=ChunkConfig(detector=None, batch_frames=4)))
 
 
 def test_stage_availability_names_what_is_missing() -> None:

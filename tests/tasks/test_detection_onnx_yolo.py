@@ -117,8 +117,8 @@ def test_letterbox_keeps_the_aspect_ratio_and_reports_scale_and_padding() -> Non
 def test_landmark_model_boxes_become_group_points(tmp_path: Path) -> None:
     nc = 8
     out = np.zeros((1, 4 + nc, 20), np.float32)
-    # a blue-line/boards landmark boxed 12×12 around pixel centre (640.5, 300.5) of the original
-    out[0, :4, 0] = [641 * 0.5, 301 * 0.5 + 140, 6, 6]
+    # a blue-line/boards landmark boxed 12×12 around (640.5, 300.5) of the original
+    out[0, :4, 0] = [640.5 * 0.5, 300.5 * 0.5 + 140, 6, 6]
     out[0, 4 + 1, 0] = 0.9
     path = constant_yolo_model(tmp_path / "lm.onnx", out)
     det = get_landmark_detector("onnx_yolo", weights=path)
@@ -130,7 +130,7 @@ def test_landmark_model_boxes_become_group_points(tmp_path: Path) -> None:
 def test_a_corrupt_weights_file_raises_model_error(tmp_path: Path) -> None:
     bad = tmp_path / "broken.onnx"
     bad.write_bytes(b"\x08\x01garbage-not-a-protobuf" * 10)
-    with pytest.raises(ModelError, match="broken.onnx"):
+    with pytest.raises(ModelError, match=r"broken\.onnx"):
         get_detector("onnx_yolo", weights=bad)
     with pytest.raises(ModelError, match="not found"):
         get_detector("onnx_yolo", weights=tmp_path / "missing.onnx")

@@ -12,6 +12,7 @@ import torch
 from tasks.detection.rinknet import (
     DecodeConfig,
     RinkNetDetector,
+    RinkNetLandmarkDetector,
     decode_landmarks,
     decode_persons,
     load_torch_model,
@@ -59,12 +60,12 @@ def test_decoding_perfect_head_outputs_returns_the_encoded_boxes_and_points() ->
 
 
 def test_decoding_maps_back_to_the_original_resolution() -> None:
-    # the network saw a 1280×704 frame resized by 0.5: boxes scale by 2, pixel centres by u' = (u+0.5)/s − 0.5
+    # the network saw a 1280×704 frame resized by 0.5: boxes and (continuous) points scale by 2
     ph, pr, lh, lr = perfect_outputs((352, 640))
     dets = decode_persons(ph, pr, 0.5, 0.5, DecodeConfig())
     np.testing.assert_allclose(np.sort(dets.xyxy[:, 0]), np.sort(BOXES[:, 0] * 2), atol=1e-3)
     lms = decode_landmarks(lh, lr, 0.5, 0.5, DecodeConfig())
-    np.testing.assert_allclose(np.sort(lms.uv[:, 0]), np.sort((POINTS[:, 0] + 0.5) * 2 - 0.5), atol=1e-3)
+    np.testing.assert_allclose(np.sort(lms.uv[:, 0]), np.sort(POINTS[:, 0] * 2), atol=1e-3)
 
 
 def test_ignored_boxes_zero_the_negative_weight_only_inside_them() -> None:
@@ -100,7 +101,7 @@ def test_augmentation_keeps_labels_inside_the_crop() -> None:
         im, bx, _bc, bi, p, _pg = augment(tiny_cache().sample(0), cfg, rng)
         assert im.shape == (32, 64, 3) and im.dtype == np.uint8
         assert ((bx[:, [0, 2]] >= 0) & (bx[:, [0, 2]] <= 64)).all() and len(bi) == len(bx)
-        assert ((p[:, 0] >= -0.5) & (p[:, 0] < 63.5)).all()
+        assert ((p[:, 0] >= 0) & (p[:, 0] < 64)).all()
 
 
 def test_two_training_steps_run_save_and_reload_with_checksums(tmp_path: Path) -> None:
@@ -130,6 +131,23 @@ def test_two_training_steps_run_save_and_reload_with_checksums(tmp_path: Path) -
         both = (o[i] > 0) & (t[i] > 0)
         assert both.mean() > 0.05
         np.testing.assert_allclose(o[i][both], t[i][both], atol=1e-4)
+    # a person and a landmark detector on the same frames share one forward pass
+    calls = []
+    inner = ort_det.runner
+
+    def counting(batch: np.ndarray) -> tuple[np.ndarray, ...]:
+        calls.append(len(batch))
+        return inner(batch)
+
+    ort_det.runner = counting
+    lm_det = RinkNetLandmarkDetector(shared=ort_det)
+    frames2 = [np.full((72, 128, 3), 90, np.uint8)]
+    ort_det.detect(frames2)
+    lm_det.detect(frames2)
+    assert calls == [1]
+    frames2[0][10:20] = 200  # different pixels: a new pass
+    lm_det.detect([frames2[0].copy()])
+    assert calls == [1, 1]
     # a tampered weight file fails the checksum
     w = tmp_path / "m" / "rinknet.safetensors"
     w.write_bytes(w.read_bytes()[:-8] + b"\0" * 8)

@@ -70,12 +70,12 @@ def test_pre_impact_fit_recovers_a_constant_velocity_and_uses_no_frame_after_con
 
 def test_pre_impact_velocity_names_the_track_when_the_window_is_empty() -> None:
     fr = np.arange(5)
-    with pytest.raises(VelocityError, match=r"track 9: pre-impact fit over frames 20–30 needs ≥ 6 finite positions, found 0"):
+    with pytest.raises(VelocityError, match=r"track 9: pre-impact fit over frames 0–30 needs ≥ 6 finite positions, found 5"):
         pre_impact_velocity(fr, np.zeros((5, 2)), 30, FPS, 10, sigma_m=0.01, track_id=9)
 
 
 def test_a_head_on_collision_is_found_with_its_closing_velocity() -> None:
-    tracks, c, _, _ = _collide((-5, 1), (4.0, 0.0), (5, 1), (-3.0, 0.0))
+    tracks, c, _, _ = _collide((-5, 1), (4.6, 0.0), (5, 1), (-3.0, 0.0))
     imp, pim = _run(tracks)
     assert list(imp.columns) == list(IMPACT_COLUMNS)
     assert list(pim.columns) == list(PLAYER_IMPACT_COLUMNS)
@@ -83,26 +83,31 @@ def test_a_head_on_collision_is_found_with_its_closing_velocity() -> None:
     assert len(pp) == 1
     row = pp.iloc[0]
     assert abs(row.frame - c) <= 2
-    assert row.closing_velocity_mps == pytest.approx(7.0, abs=0.15)
-    assert row.relative_speed_mps == pytest.approx(7.0, abs=0.15)
+    assert row.closing_velocity_mps == pytest.approx(7.6, abs=0.15)
+    assert row.relative_speed_mps == pytest.approx(7.6, abs=0.15)
     assert row.band == "high" and row.source == "candidate" and row.confidence > 0.8
     players = pim[pim.impact_id == row.impact_id].set_index("side")
-    assert players.loc["a", "speed_mps"] == pytest.approx(4.0, abs=0.15)
+    assert players.loc["a", "speed_mps"] == pytest.approx(4.6, abs=0.15)
     assert players.loc["b", "vx_mps"] == pytest.approx(-3.0, abs=0.15)
     assert players.loc["a", "band"] == "medium" and players.loc["b", "team"] == "dark"
 
 
 def test_an_angled_collision_counts_only_the_velocity_along_the_line_of_centres() -> None:
     tracks, _, a, b = _collide((-6, 0), (5.0, 0.0), (0.8, -5), (0.0, 4.0))
-    imp, _ = _run(tracks)
+    imp, _ = _run(tracks, position_bias_m=0.0)  # precise positions: no shrinkage
     pp = imp[imp.kind == "player-player"]
     assert len(pp) == 1
-    f = int(pp.frame.iloc[0])
-    n = (b[f] - a[f]) / np.linalg.norm(b[f] - a[f])
-    expected = float((np.array([5.0, 0.0]) - np.array([0.0, 4.0])) @ n)
+    dv = np.array([5.0, 0.0]) - np.array([0.0, 4.0])
+    u = dv / np.linalg.norm(dv)
+    beta = u[0] * (b[0] - a[0])[1] - u[1] * (b[0] - a[0])[0]  # impact parameter of the approach
+    expected = float(np.linalg.norm(dv) * np.sqrt(1 - beta**2 / 0.6**2))
     assert pp.closing_velocity_mps.iloc[0] == pytest.approx(expected, abs=0.2)
     assert pp.relative_speed_mps.iloc[0] == pytest.approx(np.hypot(5, 4), abs=0.2)
     assert expected < np.hypot(5, 4) - 1.5
+    f = int(pp.frame.iloc[0])
+    n = (b[f] - a[f]) / np.linalg.norm(b[f] - a[f])  # the literal line of centres at that frame
+    lit, _ = _run(tracks, closing_method="positions")
+    assert lit[lit.kind == "player-player"].closing_velocity_mps.iloc[0] == pytest.approx(float(dv @ n), abs=0.4)
 
 
 def test_teammates_passing_close_are_not_candidates_unless_asked() -> None:
@@ -159,7 +164,7 @@ def test_an_event_whose_point_matches_no_box_names_row_game_and_frame(tmp_path: 
     with pytest.raises(UnmatchedEventError, match=rf"event row 0 \(event row0, game g1, frame {c}\): player_a point \(5, 5\) px matches no track box"):
         _run(tracks, upstream_events=str(path))
     pd.DataFrame([{"game_id": "g1", "frame": 500, "player_a_track_id": 1}]).to_csv(path, index=False)
-    with pytest.raises(UnmatchedEventError, match=r"frame 500\): player_a track 1 has no box at this frame \(it covers frames 0–89\)"):
+    with pytest.raises(UnmatchedEventError, match=r"frame 500\): player_a track 1 has no box at this frame or in the 10 frames before \(it covers frames 0–89\)"):
         _run(tracks, upstream_events=str(path))
 
 
@@ -188,3 +193,30 @@ def test_no_tracks_give_empty_tables_with_the_contract_columns() -> None:
     imp, pim = find_impacts(tracks, vel, FPS)
     assert len(imp) == 0 and list(imp.columns) == list(IMPACT_COLUMNS)
     assert len(pim) == 0 and list(pim.columns) == list(PLAYER_IMPACT_COLUMNS)
+
+
+def test_unmatched_events_can_be_dropped_and_are_listed(tmp_path: Path) -> None:
+    tracks, c, _, _ = _collide((-5, 1), (4.0, 0.0), (5, 1), (-3.0, 0.0))
+    ev = pd.DataFrame([
+        {"event_id": "ok", "game_id": "g1", "frame": c, "player_a_track_id": 1, "player_b_track_id": 2},
+        {"event_id": "bad", "game_id": "g1", "frame": c, "player_a_track_id": 77},
+    ])
+    path = tmp_path / "ev.csv"
+    ev.to_csv(path, index=False)
+    imp, _ = _run(tracks, upstream_events=str(path), candidates=False, on_unmatched="drop")
+    assert imp.upstream_event_id.tolist() == ["ok"]
+
+
+def test_a_box_hidden_behind_a_nearer_body_is_left_out_of_the_pre_impact_fit() -> None:
+    tracks, c, _, _ = _collide((-5, 1), (4.0, 0.0), (5, 1), (-3.0, 0.0))
+    # player 1's last 4 frames before contact: its box sits behind player 2's (higher bottom
+    # edge) and its reported position is garbage, as a half-hidden box would give
+    rows = (tracks.track_id == 1) & tracks.frame.between(c - 3, c)
+    other = tracks[(tracks.track_id == 2) & tracks.frame.between(c - 3, c)]
+    tracks.loc[rows, ["x1", "y1", "x2", "y2"]] = other[["x1", "y1", "x2", "y2"]].to_numpy() - [0, 5, 0, 5]
+    tracks.loc[rows, "x_m"] += 0.8
+    ev = pd.DataFrame([{"game_id": "g1", "frame": c, "player_a_track_id": 1, "player_b_track_id": 2}])
+    imp, _ = _run(tracks, upstream_events=ev, candidates=False)
+    assert imp.closing_velocity_mps.iloc[0] == pytest.approx(7.0, abs=0.2)
+    bad, _ = _run(tracks, upstream_events=ev, candidates=False, occlusion_iou=1.0)
+    assert abs(bad.closing_velocity_mps.iloc[0] - 7.0) > 0.5

@@ -234,3 +234,22 @@ def test_video_time_must_be_finite_and_not_negative() -> None:
     assert time_ns(1.5) == 1_500_000_000
     with pytest.raises(InvalidArgumentError):
         time_ns(float("nan"))
+
+
+def test_prepared_arrow_tables_as_written_to_parquet_make_the_same_trace(tmp_path: Path) -> None:
+    from tasks.io.parquet import prepare_table
+
+    t = game_tables()
+    kw = {"game_id": "g1", "season": "2025-26", "fps": FPS}
+    tables = {
+        "frames": prepare_table("frames", t["frames"], **kw),
+        "tracks": prepare_table("tracks", t["tracks"], **kw),
+        "velocities": prepare_table("velocities", t["velocities"], **kw),
+        "impacts": prepare_table("impacts", t["impacts"].assign(impact_id=["a", "b"]), **kw),
+    }
+    path = write_game_trace(tmp_path / "g1.mcap", TraceInfo("g1", "2025-26", FPS), **tables)
+    trace = read_trace(path)
+    assert trace.counts()["/tracks"] == N_FRAMES
+    ent = {e.id: e for e in trace.topic("/tracks")[1].message.entities}
+    assert ent["track-1"].texts[0].text == "#1 p7"
+    assert [m.message["impact_id"] for m in trace.topic(TOPIC_IMPACTS)] == ["a", "b"]

@@ -15,7 +15,7 @@ from schemas import TABLES
 from tasks.io.parquet import prepare_table, write_partition
 from tasks.warehouse import (
     WarehouseError,
-    list_views,
+    list_relations,
     load_models,
     refresh_warehouse,
     run_query,
@@ -178,11 +178,14 @@ def rows(wdir: Path, sql: str) -> list[dict[str, object]]:
     return run_query(wdir, sql).to_pylist()
 
 
-def test_every_model_file_becomes_a_view(warehouse: Path) -> None:
-    names = {m.name for m in load_models()}
-    assert set(TABLES) <= names
-    assert {"player_exposure", "player_season_exposure", "team_exposure", "impact_details"} <= names
-    assert set(list_views(warehouse)) == names
+def test_every_model_file_becomes_a_view_or_a_declared_table(warehouse: Path) -> None:
+    models = {m.name: m.materialized for m in load_models()}
+    assert set(TABLES) <= set(models)
+    assert {"player_exposure", "player_season_exposure", "team_exposure", "impact_details"} <= set(
+        models
+    )
+    assert models["track_summary"] == "table"
+    assert list_relations(warehouse) == models
 
 
 def test_every_model_is_one_cte_query_ending_in_a_plain_select() -> None:
@@ -201,7 +204,7 @@ def test_base_views_have_the_declared_columns_and_types(warehouse: Path) -> None
 
 def test_views_work_when_tables_are_empty_or_missing(tmp_path: Path) -> None:
     refresh_warehouse(tmp_path)
-    for name in list_views(tmp_path):
+    for name in list_relations(tmp_path):
         assert run_query(tmp_path, f"SELECT count(*) AS n FROM {name}").column("n").to_pylist() == [
             0
         ]
@@ -219,6 +222,17 @@ def test_a_refresh_picks_up_new_partitions_and_rewrites_do_not_duplicate(tmp_pat
     refresh_warehouse(tmp_path)
     write(root, "velocities", velocity_rows(1, 7, "light", [1.0] * 5), "g1")
     assert rows(tmp_path, "SELECT count(*) AS n FROM velocities") == [{"n": 5}]
+
+
+def test_a_stored_model_is_a_snapshot_until_the_next_refresh(tmp_path: Path) -> None:
+    root = tmp_path / "parquet"
+    write(root, "velocities", velocity_rows(1, 7, "light", [1.0] * 5), "g1")
+    refresh_warehouse(tmp_path)
+    write(root, "velocities", velocity_rows(2, 8, "dark", [1.0] * 3), "g2")
+    sql = "SELECT count(*) AS n FROM track_summary"
+    assert rows(tmp_path, sql) == [{"n": 1}]
+    refresh_warehouse(tmp_path)
+    assert rows(tmp_path, sql) == [{"n": 2}]
 
 
 def test_the_warehouse_still_works_after_the_folder_is_moved(
@@ -331,3 +345,25 @@ def test_a_model_that_does_not_build_names_its_file(tmp_path: Path) -> None:
     with pytest.raises(WarehouseError, match=r"broken.sql does not build"):
         refresh_warehouse(tmp_path / "wh", sql_dir=sql_dir)
     assert not (tmp_path / "wh" / "rinkflow.duckdb").exists()
+
+
+def test_identity_missing_from_velocities_is_taken_from_tracks(tmp_path: Path) -> None:
+    root = tmp_path / "parquet"
+    write(root, "games", game_row("g1"), "g1")
+    vel = pd.concat(
+        [velocity_rows(1, None, "light", [2.0] * 4), velocity_rows(9, None, "none", [5.0] * 4)]
+    )
+    write(root, "velocities", vel.drop(columns=["team", "role"]), "g1")
+    tracks = pd.DataFrame(
+        {
+            "frame": [0, 1, 0],
+            "track_id": [1, 1, 9],
+            "player_id": pd.array([7, 7, None], dtype="Int64"),
+            "team": ["light", "light", "none"],
+            "role": ["player", "player", "referee"],
+        }
+    )
+    write(root, "tracks", tracks, "g1")
+    refresh_warehouse(tmp_path)
+    got = rows(tmp_path, "SELECT player_key, team, top_speed_mps FROM player_exposure")
+    assert got == [{"player_key": "7", "team": "light", "top_speed_mps": 2.0}]  # referee left out

@@ -7,26 +7,15 @@
 -- Time on ice = velocity rows / fps (frames in which the player was tracked with a velocity);
 -- distance skated = sum(speed_mps) / fps (the speed integrated over those frames); both null
 -- when the game has no row in `games`. Impact bands are those of the impact's closing velocity.
+-- Skating figures come from track_summary (a table stored at refresh time).
 with game_rates as (
     select game_id, season, fps
     from games
 ),
 
 skating_tracks as (
-    -- aggregate on numeric keys first (cheap), name the player afterwards on few rows
-    select
-        season,
-        game_id,
-        player_id,
-        track_id,
-        max(team) as team,
-        count(*) as n_velocity_frames,
-        sum(speed_mps) as speed_sum_mps,
-        max(speed_mps) as top_speed_mps
-    from velocities
+    select * from track_summary
     where role is distinct from 'referee'
-      and speed_mps is not null
-    group by season, game_id, player_id, track_id
 ),
 
 skating as (

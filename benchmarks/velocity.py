@@ -1,0 +1,357 @@
+"""Velocity / impact benchmark on the oracle: the published window method and ours side by side.
+
+Protocols:
+* ``study3`` — regions A–D × movements × cameras fixed/panning/zoom, one skater at 4–6 m/s;
+  one reference/estimate pair per trial over the study's 10-frame window (published layout).
+* ``game`` — held-out game clips: per-frame speed error of every skater, band agreement,
+  closing velocity on scripted collisions (given their contact frame and players, as upstream
+  events), and contact-candidate recall/precision.
+
+Positions come from a swappable *source*: ``truth-boxes`` (the oracle's visible boxes with
+detector-like jitter, and per-frame homographies fitted to jittered visible landmarks — i.e.
+"truth boxes + realistic noise"), ``truth-foot`` (true contact points with pixel noise, exact
+H) or ``module:function`` for the real pipeline, called as ``fn(truth_dir, video_path, rng)``
+and returning a :class:`ClipInput`.
+
+Run:  .venv/bin/python benchmarks/velocity.py [--quick] [--source truth-boxes]
+Clips are rendered once (truth only, no video for truth sources) into ``data/bench/velocity``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tasks.impacts import find_impacts  # noqa: E402
+from tasks.rink import RinkTemplate  # noqa: E402
+from tasks.synth.clip import write_clip  # noqa: E402
+from tasks.synth.config import CAMERA_MODES, MOVEMENTS, REGIONS, ClipConfig  # noqa: E402
+from tasks.synth.truth import Truth, load_truth  # noqa: E402
+from tasks.validation import band_agreement, mae_table, summarize  # noqa: E402
+from tasks.velocity import estimate_velocities  # noqa: E402
+from tasks.velocity.positions import bottom_centre, project_points  # noqa: E402
+
+cv2.setNumThreads(1)
+
+
+@dataclass(frozen=True)
+class ClipInput:
+    """What a position source hands the estimators for one clip.
+
+    tracks: tracks table (docs/CONTRACTS.md §4; track_id = the truth object_id where known).
+    H: (F, 3, 3) image→rink per frame (NaN where missing); reproj_rmse_m: (F,) or None.
+    """
+
+    tracks: pd.DataFrame
+    H: np.ndarray
+    reproj_rmse_m: np.ndarray | None
+    image_wh: tuple[int, int] | None = None
+
+
+def _noisy_homographies(truth: Truth, rng: np.random.Generator, lm_sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame H fitted (least squares) to visible landmarks jittered by lm_sigma_px."""
+    F = len(truth.camera)
+    H = np.full((F, 3, 3), np.nan)
+    rmse = np.full(F, np.nan)
+    lm = truth.landmarks[truth.landmarks["is_visible"]]
+    by_frame = dict(iter(lm.groupby("frame")))
+    H_true = truth.homographies()
+    w, h = float(truth.meta["width"]), float(truth.meta["height"])
+    # stand-in for a propagated homography where < 4 landmarks are visible: six image points
+    # in the lower two thirds, jittered like landmarks, fitted the same way
+    virt = np.array([[0.1 * w, 0.4 * h], [0.5 * w, 0.4 * h], [0.9 * w, 0.4 * h],
+                     [0.1 * w, 0.9 * h], [0.5 * w, 0.9 * h], [0.9 * w, 0.9 * h]])
+    for f in range(F):
+        g = by_frame.get(f)
+        if g is not None and len(g) >= 4:
+            uv0 = g[["u_px", "v_px"]].to_numpy(float)
+            xy = g[["x_m", "y_m"]].to_numpy(float)
+        else:
+            uv0 = virt
+            xy = project_points(np.broadcast_to(H_true[f], (len(virt), 3, 3)), virt)
+            if not np.isfinite(xy).all():
+                continue
+        uv = uv0 + rng.normal(0, lm_sigma_px, (len(uv0), 2))
+        Hf, _ = cv2.findHomography(uv, xy, 0)
+        if Hf is None:
+            continue
+        H[f] = Hf / Hf[2, 2]
+        rmse[f] = float(np.sqrt(np.mean(np.sum((project_points(np.broadcast_to(H[f], (len(uv), 3, 3)), uv) - xy) ** 2, axis=1))))
+    return H, rmse
+
+
+def _tracks_from_objects(obj: pd.DataFrame, uv: np.ndarray, boxes: np.ndarray, H: np.ndarray) -> pd.DataFrame:
+    fr = obj["frame"].to_numpy(np.int64)
+    xy = project_points(H[fr], uv)
+    return pd.DataFrame({
+        "frame": fr, "track_id": obj["object_id"].to_numpy(np.int64), "player_id": obj["object_id"].to_numpy(np.int64),
+        "team": obj["team"].to_numpy(), "role": obj["role"].to_numpy(),
+        "x1": boxes[:, 0], "y1": boxes[:, 1], "x2": boxes[:, 2], "y2": boxes[:, 3], "score": 1.0,
+        "foot_u_px": uv[:, 0], "foot_v_px": uv[:, 1], "x_m": xy[:, 0], "y_m": xy[:, 1],
+    })
+
+
+def truth_boxes_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                       box_sigma_px: float = 1.5, lm_sigma_px: float = 1.0, min_visibility: float = 0.3) -> ClipInput:
+    """Oracle visible boxes + N(0, box_sigma_px) per edge; H fitted to jittered landmarks."""
+    truth = load_truth(truth_dir)
+    H, rmse = _noisy_homographies(truth, rng, lm_sigma_px)
+    obj = truth.objects[(truth.objects["visibility"] >= min_visibility) & np.isfinite(truth.objects["x1"])]
+    obj = obj[obj["role"] != "referee"].sort_values(["object_id", "frame"]).reset_index(drop=True)
+    boxes = obj[["x1", "y1", "x2", "y2"]].to_numpy(float) + rng.normal(0, box_sigma_px, (len(obj), 4))
+    return ClipInput(_tracks_from_objects(obj, bottom_centre(boxes), boxes, H), H, rmse,
+                     (int(truth.meta["width"]), int(truth.meta["height"])))
+
+
+def truth_foot_source(truth_dir: Path, video: Path | None, rng: np.random.Generator, sigma_px: float = 1.5) -> ClipInput:
+    """True contact points + N(0, sigma_px), exact H (isolates the estimators)."""
+    truth = load_truth(truth_dir)
+    H = truth.homographies()
+    obj = truth.objects[truth.objects["role"] != "referee"].sort_values(["object_id", "frame"]).reset_index(drop=True)
+    uv = obj[["foot_u_px", "foot_v_px"]].to_numpy(float) + rng.normal(0, sigma_px, (len(obj), 2))
+    boxes = np.c_[uv[:, 0] - 15, uv[:, 1] - 80, uv[:, 0] + 15, uv[:, 1]]
+    return ClipInput(_tracks_from_objects(obj, uv, boxes, H), H, None, None)
+
+
+SOURCES: dict[str, Callable[..., ClipInput]] = {"truth-boxes": truth_boxes_source, "truth-foot": truth_foot_source}
+
+#: (label, estimate_velocities kwargs); the first is the published reference
+METHODS: dict[str, dict[str, Any]] = {
+    "window10 (published)": {"method": "window", "window_frames": 10, "foot_point": "bottom_centre"},
+    "savgol21": {"method": "savgol", "window_frames": 21},
+    "savgol25": {"method": "savgol", "window_frames": 25},
+    "butter1.0Hz": {"method": "butter", "cutoff_hz": 1.0},
+    "kalman-cv": {"method": "kalman", "model": "cv"},
+    "kalman-ca (default)": {"method": "kalman"},
+    "kalman-ca+robust": {"method": "kalman", "foot_point": "robust"},
+}
+
+
+def ensure_clip(cfg: ClipConfig, cache: Path, video: bool) -> tuple[Path, Path | None]:
+    tdir = cache / f"{cfg.clip_id}.truth"
+    vid = cache / f"{cfg.clip_id}.mp4"
+    if not tdir.exists() or (video and not vid.exists()):
+        write_clip(cfg, cache, video=video)
+    return tdir, (vid if video else None)
+
+
+def run_estimators(inp: ClipInput, fps: float, methods: dict[str, dict[str, Any]]) -> dict[str, pd.DataFrame]:
+    out = {}
+    for name, kw in methods.items():
+        out[name] = estimate_velocities(inp.tracks, fps, H=inp.H, reproj_rmse_m=inp.reproj_rmse_m, sigma_px=2.0,
+                                        image_wh=inp.image_wh if kw.get("drop_cut", True) else None,
+                                        **{k: v for k, v in kw.items() if k != "drop_cut"})
+    return out
+
+
+def study3(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str, Any]:
+    rows = []
+    for seed in args.study_seeds:
+        for cam in CAMERA_MODES:
+            for region in REGIONS:
+                for mov in MOVEMENTS:
+                    cfg = ClipConfig(scenario="study3", camera=cam, region=region, movement=mov, seed=seed,
+                                     n_frames=args.study_frames, width=1280, height=720, fps=30)
+                    tdir, vid = ensure_clip(cfg, args.cache, args.video)
+                    truth = load_truth(tdir)
+                    info = truth.meta["study3"]
+                    w0, n = int(info["window_start_frame"]), int(info["window_frames"])
+                    sk = truth.objects[truth.objects["object_id"] == int(info["skater_object_id"])].set_index("frame")
+                    ref = float(np.hypot(sk["vx_mps"], sk["vy_mps"]).reindex(range(w0, w0 + n + 1)).mean())
+                    # a trial is valid when the skater is in full view through the window (the
+                    # study's trials were); zoomed views of region C lose the skater at the edge
+                    win = sk.reindex(range(w0, w0 + n + 1))
+                    W, Hh = float(truth.meta["width"]), float(truth.meta["height"])
+                    valid = bool((win["visibility"] >= 0.9).all() and (win["x1"] > 2).all()
+                                 and (win["x2"] < W - 2).all() and (win["y2"] < Hh - 2).all())
+                    rng = np.random.default_rng([seed, zlib.crc32(f"{cam}{region}{mov}".encode())])
+                    inp = source(tdir, vid, rng)
+                    vels = run_estimators(inp, 30.0, METHODS)
+                    for name, v in vels.items():
+                        v = v[v["track_id"] == int(info["skater_object_id"])].set_index("frame")
+                        if name.startswith("window"):
+                            est = float(v["speed_mps"].get(w0, np.nan))
+                        else:
+                            est = float(v["speed_mps"].reindex(range(w0, w0 + n + 1)).mean())
+                        rows.append({"method": name, "camera": cam, "region": region, "movement": mov,
+                                     "seed": seed, "valid": valid, "reference_mps": ref, "estimate_mps": est,
+                                     "ci95_mps": float(v["speed_ci95_mps"].reindex(range(w0, w0 + n + 1)).mean())})
+    df_all = pd.DataFrame(rows)
+    res: dict[str, Any] = {"pairs": df_all, "invalid_trials": sorted(
+        {f"{r.camera}/{r.region}/{r.movement}/s{r.seed}" for r in df_all[~df_all["valid"]].itertuples()})}
+    res["all_trials"] = {m: {r["camera"]: r["mae_mps"] for r in summarize(g[np.isfinite(g["estimate_mps"])])["by_camera"]}
+                         for m, g in df_all.groupby("method")}
+    df = df_all[df_all["valid"]]
+    missing = df[~np.isfinite(df["estimate_mps"])]
+    res["n_missing"] = missing.groupby("method").size().to_dict()
+    ok = df[np.isfinite(df["estimate_mps"])]
+    res["summary"] = {m: summarize(g) for m, g in ok.groupby("method")}
+    res["table"] = {m: mae_table(g) for m, g in ok.groupby("method")}
+    cover = ok.assign(hit=np.abs(ok["estimate_mps"] - ok["reference_mps"]) <= ok["ci95_mps"])
+    res["ci_coverage"] = cover.groupby("method")["hit"].mean().to_dict()
+    return res
+
+
+def _match_impacts(cand: pd.DataFrame, truth_imp: pd.DataFrame, tol: int = 6) -> tuple[int, int, int]:
+    """(true positives among candidates, candidates, scripted truth found)."""
+    def key(a: Any, b: Any) -> tuple[int, int]:
+        a, b = int(a), (-1 if pd.isna(b) else int(b))
+        return (min(a, b), max(a, b)) if b >= 0 else (a, -1)
+
+    tk = [(key(r.object_a, r.object_b), int(r.frame), bool(r.scripted)) for r in truth_imp.itertuples()]
+    ck = [(key(r.track_a, r.track_b), int(r.frame)) for r in cand.itertuples()]
+    tp = sum(any(k == t and abs(f - tf) <= tol for t, tf, _ in tk) for k, f in ck)
+    found = sum(any(k == t and abs(f - tf) <= tol for k, f in ck) for t, tf, s in tk if s)
+    return tp, len(ck), found
+
+
+def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str, Any]:
+    per_method: dict[str, list[pd.DataFrame]] = {m: [] for m in METHODS}
+    closing_rows = []
+    n_unmatched: dict[str, int] = {}
+    det = {"tp": 0, "n_cand": 0, "found": 0, "n_scripted": 0, "n_truth": 0}
+    for seed in args.game_seeds:
+        for cam in args.game_cameras:
+            cfg = ClipConfig(scenario="game", camera=cam, seed=seed, n_frames=args.game_frames, fps=30)
+            tdir, vid = ensure_clip(cfg, args.cache, args.video)
+            truth = load_truth(tdir)
+            rng = np.random.default_rng([seed, 7])
+            inp = source(tdir, vid, rng)
+            vels = run_estimators(inp, 30.0, METHODS)
+            tr = truth.objects[["frame", "object_id", "vx_mps", "vy_mps"]].rename(columns={"object_id": "track_id"})
+            tr["true_speed"] = np.hypot(tr["vx_mps"], tr["vy_mps"])
+            for name, v in vels.items():
+                m = v.merge(tr[["frame", "track_id", "true_speed"]], on=["frame", "track_id"])
+                m = m[np.isfinite(m["speed_mps"])]
+                per_method[name].append(m.assign(clip=cfg.clip_id))
+            timp = truth.impacts
+            scripted = timp[timp["scripted"]]
+            det["n_scripted"] += len(scripted)
+            det["n_truth"] += len(timp)
+            ours = vels[args.impact_method]
+            rink = RinkTemplate.from_dict(truth.meta["rink"])
+            if len(scripted):
+                ev = pd.DataFrame({
+                    "event_id": [f"t{i}" for i in range(len(scripted))], "game_id": cfg.clip_id,
+                    "frame": scripted["frame"].to_numpy(), "player_a_track_id": scripted["object_a"].to_numpy(),
+                    "player_b_track_id": [None if b < 0 else int(b) for b in scripted["object_b"]],
+                    "contact_type": ["shoulder" if b >= 0 else "boards" for b in scripted["object_b"]],
+                })
+                for label, vtab, kw in (("ours (fit window 10)", ours, {"pre_method": "fit"}),
+                                        ("published (difference 10)", vels["window10 (published)"], {"pre_method": "difference"})):
+                    imp, _ = find_impacts(inp.tracks, vtab, 30.0, rink, ev, game_id=cfg.clip_id, candidates=False,
+                                          on_unmatched="drop", **kw)
+                    n_unmatched[label] = n_unmatched.get(label, 0) + len(ev) - len(imp)
+                    j = imp.merge(scripted.assign(upstream_event_id=ev["event_id"].to_numpy()),
+                                  on="upstream_event_id", suffixes=("", "_true"))
+                    for r in j.itertuples():
+                        closing_rows.append({"method": label, "clip": cfg.clip_id, "kind": r.kind,
+                                             "true": r.closing_velocity_mps_true, "est": r.closing_velocity_mps})
+            cand, _ = find_impacts(inp.tracks, ours, 30.0, rink, None, game_id=cfg.clip_id)
+            tp, nc, found = _match_impacts(cand, timp)
+            det["tp"] += tp
+            det["n_cand"] += nc
+            det["found"] += found
+    res: dict[str, Any] = {"speed": {}, "closing": {}, "candidates": det, "closing_unmatched": n_unmatched}
+    for name, parts in per_method.items():
+        m = pd.concat(parts, ignore_index=True)
+        err = np.abs(m["speed_mps"] - m["true_speed"])
+        res["speed"][name] = {"n": len(m), "mae_mps": float(err.mean()),
+                              "p95_abs_err_mps": float(np.quantile(err, 0.95)),
+                              "band_agreement": band_agreement(m["true_speed"], m["speed_mps"])["agreement"],
+                              "ci_coverage": float((err <= m["speed_ci95_mps"]).mean())}
+    cr = pd.DataFrame(closing_rows)
+    if len(cr):
+        for (label, kind), g in cr.groupby(["method", "kind"]):
+            res["closing"][f"{label} {kind}"] = {"n": len(g), "mae_mps": float(np.abs(g["est"] - g["true"]).mean())}
+        for label, g in cr.groupby("method"):
+            res["closing"][f"{label} all"] = {"n": len(g), "mae_mps": float(np.abs(g["est"] - g["true"]).mean())}
+    det["recall_scripted"] = det["found"] / max(det["n_scripted"], 1)
+    det["precision"] = det["tp"] / max(det["n_cand"], 1)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--source", default="truth-boxes", help="truth-boxes | truth-foot | module:function")
+    ap.add_argument("--cache", type=Path, default=ROOT / "data" / "bench" / "velocity")
+    ap.add_argument("--study-seeds", type=lambda s: [int(x) for x in s.split(",")], default=[1])
+    ap.add_argument("--study-frames", type=int, default=90)
+    ap.add_argument("--game-seeds", type=lambda s: [int(x) for x in s.split(",")],
+                    default=[9101, 9102, 9103, 9104, 9105, 9106])
+    ap.add_argument("--game-cameras", type=lambda s: s.split(","), default=["fixed", "panning"])
+    ap.add_argument("--game-frames", type=int, default=450)
+    ap.add_argument("--impact-method", default="kalman-ca (default)")
+    ap.add_argument("--video", action="store_true", help="also write mp4 (needed by pipeline sources)")
+    ap.add_argument("--skip-study", action="store_true")
+    ap.add_argument("--skip-game", action="store_true")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
+    args = ap.parse_args(argv)
+    if args.source in SOURCES:
+        source = SOURCES[args.source]
+    else:
+        mod, _, fn = args.source.partition(":")
+        source = getattr(importlib.import_module(mod), fn)
+    args.cache.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    out: dict[str, Any] = {"source": args.source, "args": {k: str(v) for k, v in vars(args).items()}}
+    pd.set_option("display.width", 200)
+    if not args.skip_study:
+        s = study3(args, source)
+        print(f"== study3 ({args.source}), MAE m/s per trial; rows region × movement, columns camera ==")
+        for m, tab in s["table"].items():
+            print(f"-- {m}\n{tab.round(3).to_string()}")
+        print("\nmethod                   camera   n   MAE    SD     %err  bias    LoA                bands   ")
+        for m, summ in s["summary"].items():
+            for rec, ba, bands in zip(summ["by_camera"], summ["bland_altman"], summ["band_agreement"], strict=True):
+                print(f"{m:24s} {rec['camera']:8s} {rec['n']:3d} {rec['mae_mps']:.3f}  {rec['sd_mps']:.3f}  "
+                      f"{rec['mean_pct_error']:5.2f} {ba['bias_mps']:+.3f} [{ba['loa_low_mps']:+.3f},{ba['loa_high_mps']:+.3f}] "
+                      f"{bands['agreement']:.1%}")
+        print(f"invalid trials (skater not in full view through the window; excluded above): {s['invalid_trials']}")
+        print("MAE by camera on ALL trials (invalid included): " + "; ".join(
+            f"{m}: " + ", ".join(f"{c} {v:.3f}" for c, v in d.items()) for m, d in s["all_trials"].items()))
+        print(f"missing estimates: {s['n_missing']}; 95% CI coverage: "
+              + ", ".join(f"{k} {v:.0%}" for k, v in s["ci_coverage"].items()))
+        out["study3"] = {
+            "by_method": {m: {"by_camera": v["by_camera"], "bland_altman": v["bland_altman"],
+                              "band_agreement": [{k: b[k] for k in ("camera", "n", "agreement")} for b in v["band_agreement"]]}
+                          for m, v in s["summary"].items()},
+            "ci_coverage": s["ci_coverage"], "n_missing": s["n_missing"],
+            "invalid_trials": s["invalid_trials"], "all_trials_mae_by_camera": s["all_trials"],
+        }
+    if not args.skip_game:
+        g = game(args, source)
+        print(f"\n== game clips seeds {args.game_seeds} cameras {args.game_cameras} ({args.source}) ==")
+        for m, r in g["speed"].items():
+            print(f"{m:24s} n={r['n']:6d} MAE={r['mae_mps']:.3f} p95={r['p95_abs_err_mps']:.3f} "
+                  f"bands={r['band_agreement']:.1%} CI95 coverage={r['ci_coverage']:.0%}")
+        print(f"scripted impacts without a usable pre-contact window (player untracked): {g['closing_unmatched']}")
+        for k, r in g["closing"].items():
+            print(f"closing velocity {k:40s} n={r['n']:3d} MAE={r['mae_mps']:.3f} m/s")
+        d = g["candidates"]
+        print(f"contact candidates: recall(scripted)={d['recall_scripted']:.2f} ({d['found']}/{d['n_scripted']}), "
+              f"precision={d['precision']:.2f} ({d['tp']}/{d['n_cand']}; truth impacts incl. unscripted {d['n_truth']})")
+        out["game"] = g
+    print(f"\n(total {time.time() - t0:.0f} s)")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
