@@ -73,22 +73,28 @@ def accuracy(det: RinkNetDetector, frames: list[tuple[np.ndarray, Any]]) -> dict
     }
 
 
-def speed(model_dir: Path | None, frames: list[np.ndarray], threads: int, n: int) -> dict[str, float]:
-    cv2.setNumThreads(threads)
+def speed(model_dir: Path | None, frames: list[np.ndarray], n: int) -> dict[str, float]:
+    """frames/s of detect_all on 1280×720 frames per backend × threads × batch, one run."""
     out: dict[str, float] = {}
     batch = [frames[i % len(frames)] for i in range(n)]
     t = time.perf_counter()
     for f in batch:
         cv2.resize(f, (640, 352), interpolation=cv2.INTER_AREA)
     out["resize_only"] = n / (time.perf_counter() - t)
-    for backend in ("onnxruntime", "torch", "cv2"):
-        for bs in (1, 4):
-            det = RinkNetDetector(model_dir, backend=backend, num_threads=threads, batch_size=bs)
-            det.detect_all(batch[:bs])  # warm-up
-            reps = n if backend == "onnxruntime" else max(8, n // 3)
-            t = time.perf_counter()
-            det.detect_all(batch[:reps])
-            out[f"{backend}_b{bs}"] = reps / (time.perf_counter() - t)
+    for threads in (1, 2):
+        import torch
+
+        torch.set_num_threads(threads)
+        cv2.setNumThreads(threads)
+        for backend, sizes in (("onnxruntime", (1, 4)), ("torch", (4,)), ("cv2", (4,))):
+            for bs in sizes:
+                det = RinkNetDetector(model_dir, backend=backend, num_threads=threads, batch_size=bs)
+                det.detect_all([f.copy() for f in batch[:bs]])  # warm-up
+                reps = n if backend == "onnxruntime" else max(8, n // 3)
+                run = [f.copy() for f in batch[:reps]]  # fresh arrays: no memo hits
+                t = time.perf_counter()
+                det.detect_all(run)
+                out[f"{backend}_t{threads}_b{bs}"] = reps / (time.perf_counter() - t)
     return out
 
 
@@ -98,7 +104,7 @@ def main() -> None:
     ap.add_argument("--clips-per-mode", type=int, default=4)
     ap.add_argument("--frames-per-clip", type=int, default=8)
     ap.add_argument("--speed-frames", type=int, default=60)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="threads for the accuracy pass")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
@@ -117,7 +123,7 @@ def main() -> None:
         print(f"{mode}: {len(frames)} frames in {time.perf_counter() - t:.0f}s", file=sys.stderr)
     report["all"] = accuracy(det, all_frames)
     if not args.skip_speed:
-        report["speed_fps_1280x720"] = speed(args.model_dir, [f for f, _ in all_frames[:16]], args.threads, args.speed_frames)
+        report["speed_fps_1280x720"] = speed(args.model_dir, [f for f, _ in all_frames[:16]], args.speed_frames)
     print("| mode | frames | mAP@0.5 | mAP@0.5:0.95 | P | R | mAP@0.5 (any class) | landmarks ≤3 px | ≤5 px | lm precision@3 | median px |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, r in [*report["by_mode"].items(), ("all", report["all"])]:

@@ -252,8 +252,12 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
                     "player_b_track_id": [None if b < 0 else int(b) for b in scripted["object_b"]],
                     "contact_type": ["shoulder" if b >= 0 else "boards" for b in scripted["object_b"]],
                 })
-                for label, vtab, kw in (("ours (fit window 10)", ours, {"pre_method": "fit"}),
-                                        ("published (difference 10)", vels["window10 (published)"], {"pre_method": "difference"})):
+                for label, vtab, kw in (
+                    ("ours (fit window 10)", ours, {"pre_method": "fit"}),
+                    ("ours (fit window 20)", ours, {"pre_method": "fit", "pre_window_frames": 20}),
+                    ("published (difference 10, positions)", vels["window10 (published)"],
+                     {"pre_method": "difference", "closing_method": "positions"}),
+                ):
                     imp, _ = find_impacts(inp.tracks, vtab, 30.0, rink, ev, game_id=cfg.clip_id, candidates=False,
                                           on_unmatched="drop", **kw)
                     n_unmatched[label] = n_unmatched.get(label, 0) + len(ev) - len(imp)

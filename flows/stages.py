@@ -220,11 +220,12 @@ def analyze_chunk(
     have = _chunk_stages(cfg)
     person = _detector("person_detection", cfg.detector, _detector_options(cfg.detector_options, job),
                        job.start) if have["person_detection"] and cfg.detector else None
+    # one model that gives persons and landmarks in one pass (RinkNet): no second detector
+    joint = (person is not None and have["landmark_detection"] is not None and hasattr(person, "detect_all")
+             and cfg.detector == cfg.landmark_detector and dict(cfg.detector_options) == dict(cfg.landmark_options))
     landmark = _detector("landmark_detection", cfg.landmark_detector,
                          _detector_options(cfg.landmark_options, job), job.start) \
-        if have["landmark_detection"] and cfg.landmark_detector else None
-    joint = (person is not None and landmark is not None and hasattr(person, "detect_all")
-             and cfg.detector == cfg.landmark_detector and dict(cfg.detector_options) == dict(cfg.landmark_options))
+        if have["landmark_detection"] and cfg.landmark_detector and not joint else None
     localize, features_fn = have["localize_chunk"], have["appearance_features"]
     rink = _rink_for(job) if localize is not None else None
     static_mask: Callable[..., Any] | None = None

@@ -33,6 +33,36 @@ def _render_one(args: tuple[int, int, int, int, str, str]) -> str:
     return str(paths.video)
 
 
+def write_upstream_events(truth_dir: Path, game_id: str, out: Path) -> Path:
+    """Upstream impact events (docs/IMPACT_EVENTS.md) as a video analyst would log them: the
+    oracle's scripted collisions, each with its frame and the players' skate points in pixels."""
+    import numpy as np
+    import pandas as pd
+
+    from tasks.synth.truth import load_truth
+
+    truth = load_truth(truth_dir)
+    objects = truth.objects.set_index(["frame", "object_id"])
+    rows = []
+    for i, ev in enumerate(truth.impacts.itertuples(index=False)):
+        row: dict[str, object] = {"event_id": f"ev{i + 1}", "game_id": game_id, "frame": int(ev.frame),
+                                  "kind": ev.kind, "contact_type": "shoulder" if ev.kind == "player-player" else "boards"}
+        for side, obj in (("a", ev.object_a), ("b", ev.object_b)):
+            key = (int(ev.frame), int(obj))
+            if obj >= 0 and key in objects.index:
+                row[f"player_{side}_u_px"] = float(objects.loc[key, "foot_u_px"])
+                row[f"player_{side}_v_px"] = float(objects.loc[key, "foot_v_px"])
+            else:
+                row[f"player_{side}_u_px"] = row[f"player_{side}_v_px"] = np.nan
+        if not np.isnan(row["player_a_u_px"]):  # type: ignore[call-overload]
+            rows.append(row)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cols = ["event_id", "game_id", "frame", "player_a_u_px", "player_a_v_px", "player_b_u_px",
+            "player_b_v_px", "kind", "contact_type"]
+    pd.DataFrame(rows, columns=cols).to_csv(out, index=False)
+    return out
+
+
 def render_season(out: Path, games: int, seconds: float, size: tuple[int, int], workers: int,
                   quiet: bool) -> Path:
     """Render the demo clips (skipping ones already there) and write ``season.yaml``."""
@@ -63,8 +93,11 @@ def render_season(out: Path, games: int, seconds: float, size: tuple[int, int], 
     for g in range(games):
         seed, camera = 100 + g, cameras[g % len(cameras)]
         home, away = TEAMS[g % len(TEAMS)]
+        game_id = f"demo-{g + 1}"
+        events = write_upstream_events(videos / f"game_{camera}_s{seed}.truth", game_id, out / "events" / f"{game_id}.csv")
         rows.append({
-            "game_id": f"demo-{g + 1}", "video": f"videos/game_{camera}_s{seed}.mp4",
+            "game_id": game_id, "video": f"videos/game_{camera}_s{seed}.mp4",
+            "events": str(events.relative_to(out)),
             "date": (dt.date(2025, 10, 4) + dt.timedelta(days=7 * g)).isoformat(), "level": "U15",
             "home_team": home, "away_team": away, "light_team": home, "dark_team": away,
             "light_colour": "#eeeef0", "dark_colour": "#19286e",
@@ -85,7 +118,7 @@ def _show(warehouse: Path) -> None:
     ).to_pandas()
     impacts = run_query(
         warehouse,
-        "select game_id, frame, t_s, kind, track_a, track_b, closing_velocity_mps, band "
+        "select game_id, frame, t_s, source, kind, track_a, track_b, closing_velocity_mps, band "
         "from impacts order by closing_velocity_mps desc nulls last limit 8",
     ).to_pandas()
     sys.stdout.write("player_exposure (top 10):\n")

@@ -14,6 +14,7 @@ Two routes:
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Iterator
@@ -199,11 +200,24 @@ def _score_hypotheses(
     score = np.zeros(B)
     for i, c in enumerate(cands):
         d = np.linalg.norm(puv[:, c, :] - uv[i], axis=2).min(axis=1)  # (B,)
-        score += np.clip(1.0 - d / tau, 0.0, 1.0)
+        score += np.clip(1.0 - (d / tau) ** 2, 0.0, 1.0)
     return score
 
 
 _BATCH = 40_000
+
+
+def loosened(prior: CameraPrior) -> CameraPrior:
+    """The prior widened for screening exact 4-point hypotheses, whose decomposition is noisy
+    in zoomed views (the final fit is checked against the strict prior)."""
+    return dataclasses.replace(
+        prior,
+        max_abs_roll_rad=max(prior.max_abs_roll_rad, 0.35),
+        max_ortho_err=max(prior.max_ortho_err, 0.8),
+        focal_range_w=(prior.focal_range_w[0] / 2, prior.focal_range_w[1] * 2),
+        z_range_m=(prior.z_range_m[0] / 2, prior.z_range_m[1] * 1.5),
+        tilt_range_rad=(prior.tilt_range_rad[0] / 2, min(prior.tilt_range_rad[1] * 1.1, 1.55)),
+    )
 
 
 def _instance_grids(lists: list[npt.NDArray[np.intp]], batch: int) -> Iterator[npt.NDArray[np.intp]]:
@@ -239,7 +253,7 @@ def _plausible_hypotheses(
     if len(H_r2i) == 0:
         return np.zeros((0, 3, 3))
     params = decompose_batch(H_r2i, image_wh, X.mean(axis=1))
-    return H_r2i[plausible_batch(params, rink, prior, image_wh[0])]
+    return H_r2i[plausible_batch(params, rink, loosened(prior), image_wh[0])]
 
 
 _REFINE_TOP = 6
@@ -265,7 +279,7 @@ def _refine_hypothesis(
             break
         Hn = np.asarray(Hcv, dtype=np.float64)
         params = decompose_batch(Hn[None], image_wh, cat_xy[assignment[sel]].mean(axis=0)[None])
-        if not plausible_batch(params, rink, prior, W)[0]:
+        if not plausible_batch(params, rink, loosened(prior), W)[0]:
             break
         sn = float(_score_hypotheses(Hn[None], uv, cands, cat_xy, tau)[0])
         H = Hn
@@ -286,7 +300,7 @@ def cold_start(
     uv = dets.uv.astype(np.float64)
     cands = candidate_lists(dets, cat)
     W = image_wh[0]
-    tau = config.score_px * W / 1280.0
+    tau = max(config.score_px * W / 1280.0, 8.0)
     # quadruples of detections: few candidates, well spread, high score
     mult = np.array([len(c) for c in cands], dtype=float)
     order = np.lexsort((-dets.score, mult))[:12]  # rare groups first, then confident

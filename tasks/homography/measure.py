@@ -17,16 +17,18 @@ import numpy as np
 import numpy.typing as npt
 
 from tasks.detection.types import LandmarkDetections
+from tasks.homography.camera_fit import fit_pose, generic_pose
 from tasks.homography.geometry import (
     apply_h,
     apply_h_w,
+    compose,
     decompose,
     decompose_batch,
     plausible_batch,
     spread_ratio,
 )
 from tasks.homography.identity import IdentityConfig, assign_with_prior, catalogue, cold_start
-from tasks.homography.types import CameraPrior, FrameHomography, LocalisationError
+from tasks.homography.types import CameraPose, CameraPrior, FrameHomography, LocalisationError
 from tasks.rink import NHL, RinkTemplate
 
 FloatArray = npt.NDArray[np.float64]
@@ -43,6 +45,10 @@ class MeasureConfig:
             points (0 = collinear).
         min_extent_w: smallest accepted image extent of the inliers, as a share of the width.
         max_rmse_m: largest accepted inlier reprojection RMS on the ice (m).
+        min_inliers_fixed: fewest inliers when the camera position is known from the prior.
+        free_centre_min_inliers: with a prior, a fit that also moves the camera is preferred
+            only with this many inliers ...
+        max_centre_move_m: ... and when it moves the camera by less than this.
         identity: identity-resolution settings.
     """
 
@@ -51,6 +57,9 @@ class MeasureConfig:
     min_spread: float = 0.08
     min_extent_w: float = 0.06
     max_rmse_m: float = 1.0
+    min_inliers_fixed: int = 3
+    free_centre_min_inliers: int = 10
+    max_centre_move_m: float = 1.5
     identity: IdentityConfig = field(default_factory=IdentityConfig)
 
     def __post_init__(self) -> None:
@@ -113,11 +122,29 @@ def _fit(
         return FrameHomography.none(n_landmarks, "inliers straddle the horizon")
     camera = None
     if image_wh is not None:
+        # refit as a pinhole camera (7 parameters, no skew, centred principal point): better
+        # posed than the 8-parameter homography in zoomed views, and checkable against the prior
         params = decompose_batch(Hr2i[None], image_wh, xy_in.mean(axis=0)[None])
-        if not plausible_batch(params, rink, prior, image_wh[0])[0]:
-            desc = ", ".join(f"{k_}={float(v[0]):.2f}" for k_, v in params.items())
-            return FrameHomography.none(n_landmarks, f"implausible camera ({desc})")
-        camera = decompose(H, image_wh, xy_in.mean(axis=0))
+        fit = None
+        if np.isfinite(params["focal_px"][0]) and params["ortho_err"][0] < 1.0:
+            fit = fit_pose(uv_in, xy_in, image_wh, decompose(H, image_wh, xy_in.mean(axis=0)), free_centre=True, scale_px=thr)
+        if fit is None or np.median(fit[1]) > thr:  # no or poor start: try a generic camera
+            alt = fit_pose(uv_in, xy_in, image_wh, generic_pose(uv_in, xy_in, rink, image_wh), free_centre=True, scale_px=thr)
+            fit = alt if fit is None or alt[2] < fit[2] else fit
+        camera, resid, _ = fit
+        keep = resid <= 2 * thr
+        if int(keep.sum()) < config.min_inliers:
+            return FrameHomography.none(n_landmarks, f"camera model explains only {int(keep.sum())} landmarks")
+        if not keep.all():
+            camera, resid, _ = fit_pose(uv_in[keep], xy_in[keep], image_wh, camera, free_centre=True, scale_px=thr)
+            idx = np.flatnonzero(mask)
+            mask[idx[~keep]] = False
+            uv_in, xy_in = uv_in[keep], xy_in[keep]
+            n_in = int(mask.sum())
+        reason = pose_implausible(camera, rink, prior, image_wh[0])
+        if reason:
+            return FrameHomography.none(n_landmarks, f"implausible camera ({reason})")
+        H = compose(camera, image_wh)
     back = apply_h(H, uv_in)
     rmse = float(np.sqrt(np.mean(np.sum((back - xy_in) ** 2, axis=1))))
     if not rmse <= config.max_rmse_m:
@@ -129,16 +156,73 @@ def _fit(
     )
 
 
+def pose_implausible(pose: CameraPose, rink: RinkTemplate, prior: CameraPrior, image_w: int) -> str:
+    """Why ``pose`` violates the broadcast-camera prior ("" when it does not)."""
+    p = {
+        "focal_px": np.array([pose.focal_px]), "x_m": np.array([pose.x_m]), "y_m": np.array([pose.y_m]),
+        "z_m": np.array([pose.z_m]), "pan_rad": np.array([pose.pan_rad]), "tilt_rad": np.array([pose.tilt_rad]),
+        "roll_rad": np.array([pose.roll_rad]), "ortho_err": np.array([0.0]),
+    }
+    if plausible_batch(p, rink, prior, image_w)[0]:
+        return ""
+    return ", ".join(f"{k}={float(v[0]):.2f}" for k, v in p.items() if k != "ortho_err")
+
+
+def _fit_fixed_centre(
+    uv: FloatArray, xy: FloatArray, names: list[str], n_landmarks: int, pose0: CameraPose, rink: RinkTemplate,
+    image_wh: tuple[int, int], prior: CameraPrior, config: MeasureConfig,
+) -> FrameHomography:
+    """Fit pan, tilt, roll and focal length with the camera position of ``pose0`` (>= 3 points)."""
+    k = len(uv)
+    if k < config.min_inliers_fixed:
+        return FrameHomography.none(n_landmarks, f"{k} resolved landmarks, need >= {config.min_inliers_fixed} with a known camera position")
+    thr = config.ransac_px * image_wh[0] / 1280.0
+    pose, resid, _ = fit_pose(uv, xy, image_wh, pose0, free_centre=False, scale_px=thr)
+    keep = resid <= 2 * thr
+    if int(keep.sum()) < config.min_inliers_fixed:
+        return FrameHomography.none(n_landmarks, f"camera with a known position explains only {int(keep.sum())} landmarks")
+    if not keep.all():
+        pose, resid, _ = fit_pose(uv[keep], xy[keep], image_wh, pose, free_centre=False, scale_px=thr)
+    uv_in, xy_in = uv[keep], xy[keep]
+    extent = float(np.ptp(uv_in, axis=0).max())
+    if extent < config.min_extent_w * image_wh[0] / 2:
+        return FrameHomography.none(n_landmarks, f"inlier landmarks clustered within {extent:.0f} px")
+    reason = pose_implausible(pose, rink, prior, image_wh[0])
+    if reason:
+        return FrameHomography.none(n_landmarks, f"implausible camera ({reason})")
+    H = compose(pose, image_wh)
+    back = apply_h(H, uv_in)
+    rmse = float(np.sqrt(np.mean(np.sum((back - xy_in) ** 2, axis=1))))
+    if not rmse <= config.max_rmse_m:
+        return FrameHomography.none(n_landmarks, f"reprojection RMS {rmse:.2f} m above {config.max_rmse_m} m")
+    names_in = [n for n, m_ in zip(names, keep, strict=True) if m_]
+    return FrameHomography(
+        H=H, n_landmarks=n_landmarks, n_inliers=int(keep.sum()), reproj_rmse_m=rmse, uv_px=uv_in, xy_m=xy_in,
+        names=tuple(names_in), camera=pose,
+    )
+
+
 def _fit_assignment(
     dets: LandmarkDetections, assignment: npt.NDArray[np.intp], rink: RinkTemplate,
     image_wh: tuple[int, int] | None, prior: CameraPrior, config: MeasureConfig,
+    pose0: CameraPose | None = None,
 ) -> FrameHomography:
+    """Fit the resolved correspondences: a free camera, and with ``pose0`` also one at its
+    position; the fixed-position fit wins unless the free one is well supported and agrees."""
     cat = catalogue(rink)
     sel = np.flatnonzero(assignment >= 0)
     uv = dets.uv[sel].astype(np.float64)
     xy = cat.xy[assignment[sel]]
     names = [cat.names[i] for i in assignment[sel]]
-    return _fit(uv, xy, names, len(dets), rink, image_wh, prior, config)
+    free = _fit(uv, xy, names, len(dets), rink, image_wh, prior, config)
+    if pose0 is None or image_wh is None:
+        return free
+    if free.H is not None and free.camera is not None:
+        moved = math.dist((free.camera.x_m, free.camera.y_m, free.camera.z_m), (pose0.x_m, pose0.y_m, pose0.z_m))
+        if free.n_inliers >= config.free_centre_min_inliers and moved < config.max_centre_move_m:
+            return free
+    fixed = _fit_fixed_centre(uv, xy, names, len(dets), pose0, rink, image_wh, prior, config)
+    return free if fixed.H is None else fixed
 
 
 def measure_frame(
@@ -171,8 +255,9 @@ def measure_frame(
     n = len(landmarks)
     if image_wh is not None and (len(image_wh) != 2 or min(image_wh) <= 0):
         raise LocalisationError(f"measure_frame: image_wh must be (width, height) > 0, got {image_wh}")
-    if n < config.min_inliers:
-        return FrameHomography.none(n, f"{n} landmarks detected, need >= {config.min_inliers}")
+    fewest = config.min_inliers_fixed if (prev_H is not None and image_wh is not None) else config.min_inliers
+    if n < fewest:
+        return FrameHomography.none(n, f"{n} landmarks detected, need >= {fewest}")
     if not np.isfinite(landmarks.uv).all():
         raise LocalisationError("measure_frame: landmark uv contains NaN/inf")
     width = image_wh[0] if image_wh else 1280
@@ -182,10 +267,11 @@ def measure_frame(
         if Hp.shape != (3, 3):
             raise LocalisationError(f"measure_frame: prev_H must be 3×3, got shape {Hp.shape}")
         if np.isfinite(Hp).all():
+            pose0 = _prior_pose(Hp, rink, image_wh, prior)
             assignment = assign_with_prior(landmarks, rink, Hp, config.identity, width)
-            res = _fit_assignment(landmarks, assignment, rink, image_wh, prior, config)
+            res = _fit_assignment(landmarks, assignment, rink, image_wh, prior, config, pose0)
             if res.H is not None:
-                return _refine(landmarks, res, rink, image_wh, prior, config)
+                return _refine(landmarks, res, rink, image_wh, prior, config, pose0)
             reasons.append(f"with prior: {res.reason}")
     named = np.char.str_len(landmarks.name.astype(str)) > 0
     if named.all():
@@ -211,9 +297,22 @@ def measure_frame(
     return _refine(landmarks, res, rink, image_wh, prior, config)
 
 
+def _prior_pose(
+    Hp: FloatArray, rink: RinkTemplate, image_wh: tuple[int, int] | None, prior: CameraPrior
+) -> CameraPose | None:
+    """The camera of a prior homography, when it is a plausible broadcast camera."""
+    if image_wh is None:
+        return None
+    try:
+        pose = decompose(Hp, image_wh)
+    except (LocalisationError, np.linalg.LinAlgError):
+        return None
+    return None if pose_implausible(pose, rink, prior, image_wh[0]) else pose
+
+
 def _refine(
     dets: LandmarkDetections, res: FrameHomography, rink: RinkTemplate, image_wh: tuple[int, int] | None,
-    prior: CameraPrior, config: MeasureConfig,
+    prior: CameraPrior, config: MeasureConfig, pose0: CameraPose | None = None,
 ) -> FrameHomography:
     """Re-resolve identities with the fitted homography (tight gate) and refit if it explains more."""
     assert res.H is not None
@@ -222,7 +321,7 @@ def _refine(
     assignment = assign_with_prior(dets, rink, res.H, tight, width)
     if int((assignment >= 0).sum()) <= res.n_inliers:
         return res
-    res2 = _fit_assignment(dets, assignment, rink, image_wh, prior, config)
+    res2 = _fit_assignment(dets, assignment, rink, image_wh, prior, config, pose0)
     if res2.H is not None and res2.n_inliers >= res.n_inliers and (
         res2.n_inliers > res.n_inliers or res2.reproj_rmse_m <= res.reproj_rmse_m
     ):

@@ -52,8 +52,8 @@ def iou_whole(H_est: npt.ArrayLike, H_true: npt.ArrayLike, image_wh: tuple[int, 
     """IoU over the whole template of the truth and the estimate (see module docstring)."""
     He, Ht = np.asarray(H_est, float), np.asarray(H_true, float)
     x, y = np.meshgrid(
-        np.arange(-rink.half_length_m - 5, rink.half_length_m + 5, step_m),
-        np.arange(-rink.half_width_m - 5, rink.half_width_m + 5, step_m),
+        np.arange(-rink.half_length_m - 5 + step_m / 2, rink.half_length_m + 5, step_m),
+        np.arange(-rink.half_width_m - 5 + step_m / 2, rink.half_width_m + 5, step_m),
     )
     xy = np.c_[x.ravel(), y.ravel()]
     uv, w = apply_h_w(np.linalg.inv(Ht), xy)

@@ -69,13 +69,17 @@ class ImpactConfig:
     ``closing_method``: ``impact_parameter`` (default; robust to foot-point errors of the
     order of the body size, see :func:`_closing_by_impact_parameter`) or ``positions`` (the
     literal line of centres through the two measured positions at contact).
+    ``position_bias_m``: systematic foot-point error per player near contact (default 0.4 m,
+    the scale measured on the oracle's boxes; 0 trusts the positions fully).
+    Defaults of the candidate thresholds were chosen on oracle game clips
+    (docs/benchmarks/velocity.md).
     """
 
     pre_window_frames: int = 10
     pre_method: str = "fit"
     contact_distance_m: float = 0.9
-    boards_distance_m: float = 0.6
-    min_closing_mps: float = 1.0
+    boards_distance_m: float = 1.0
+    min_closing_mps: float = 0.5
     opposing_only: bool = True
     roles: tuple[str, ...] = ("player", "goalie")
     merge_gap_frames: int = 5
@@ -85,7 +89,7 @@ class ImpactConfig:
     boards_contact_m: float = 0.3
     refine_max_frames: int = 10
     closing_method: str = "impact_parameter"
-    position_bias_m: float = 0.2
+    position_bias_m: float = 0.4
     on_unmatched: str = "raise"
     player_candidates: bool = True
     boards_candidates: bool = True

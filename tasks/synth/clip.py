@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -20,7 +21,14 @@ from tasks.rink import landmarks
 from tasks.synth.camera import Camera
 from tasks.synth.config import ClipConfig
 from tasks.synth.motion import Motion, simulate
-from tasks.synth.people import BodyPose, BodyStyle, draw_bodies, draw_shadows, measure_visible
+from tasks.synth.people import (
+    BodyPose,
+    BodyStyle,
+    DrawnBody,
+    draw_bodies,
+    draw_shadows,
+    measure_visible,
+)
 from tasks.synth.rig import camera_path
 from tasks.synth.scene import NEAR_M, Arena, StaticCache, camera_matrices, project
 from tasks.synth.truth import TRUTH_VERSION, FrameTruth, TruthTables, write_truth
@@ -153,8 +161,41 @@ class PreparedClip:
             img = np.asarray(cv2.blur(img, (max(1, kx), max(1, ky))), dtype=np.uint8)
         return img
 
+    def _blur_bodies(self, img: U8Array, idbuf: U8Array, drawn: list[DrawnBody | None], k: int) -> None:
+        """Smear each body along its own apparent image motion during the exposure (in place):
+        a skater the camera follows stays sharp while the arena behind it streaks."""
+        if self.cfg.blur <= 0 or k == 0:
+            return
+        m = self.motion
+        centre = np.c_[m.xy_m[k], 0.5 * m.height_m]
+        before = np.c_[m.xy_m[k - 1], 0.5 * m.height_m]
+        uv_now, d_now = project(camera_matrices(self.cameras[k])[0], centre)
+        uv_then, d_then = project(camera_matrices(self.cameras[k - 1])[0], before)
+        hgt, wid = idbuf.shape
+        for body in drawn:
+            if body is None or d_now[body.index] <= NEAR_M or d_then[body.index] <= NEAR_M:
+                continue
+            delta = (uv_now[body.index] - uv_then[body.index]) * EXPOSURE * self.cfg.blur
+            length = float(np.hypot(*delta))
+            if length < 1.5:
+                continue
+            size = 2 * math.ceil(length / 2) + 1
+            kernel = np.zeros((size, size), np.float32)
+            c = size // 2
+            ex, ey = delta / 2
+            cv2.line(kernel, (round(c - ex), round(c - ey)), (round(c + ex), round(c + ey)), 1.0, 1, cv2.LINE_AA)
+            kernel /= max(float(kernel.sum()), 1e-6)
+            x0, y0, x1, y1 = body.bbox
+            x0, y0 = max(x0 - size, 0), max(y0 - size, 0)
+            x1, y1 = min(x1 + size, wid), min(y1 + size, hgt)
+            if x1 - x0 < 2 or y1 - y0 < 2:
+                continue
+            roi = img[y0:y1, x0:x1]
+            mask = (idbuf[y0:y1, x0:x1] == body.index + 1).astype(np.uint8)
+            mask = cv2.dilate(mask, (kernel > 0).astype(np.uint8))
+            cv2.copyTo(cv2.filter2D(roi, -1, kernel, borderType=cv2.BORDER_REPLICATE), mask, roi)
+
     def _finish(self, img: U8Array, k: int) -> U8Array:
-        img = self._blur(img, k)
         if self.noise is not None:
             oy, ox = (int(v) for v in self.noise_offsets[k])
             h, w = img.shape[:2]
@@ -166,11 +207,12 @@ class PreparedClip:
         """Frame ``k`` (H, W, 3) BGR uint8 and its truth."""
         cfg, m = self.cfg, self.motion
         cam = self.cameras[k]
-        img = self.static.frame(cam)
+        img = self._blur(self.static.frame(cam), k)  # the arena streaks with the camera's motion
         poses = self.poses(k)
         draw_shadows(img, cam, poses, self.shadow)
         idbuf = np.zeros((cfg.height, cfg.width), np.uint8)
         drawn = draw_bodies(img, idbuf, cam, poses, self.styles)
+        self._blur_bodies(img, idbuf, drawn, k)
         self.arena.draw_foreground(img, cam, idbuf)
         boxes, vis, count = measure_visible(idbuf, drawn)
         img = self._finish(img, k)
@@ -232,6 +274,13 @@ class PreparedClip:
             "rink": cfg.rink.to_dict(),
             "teams": {"light": list(cfg.light_bgr), "dark": list(cfg.dark_bgr), "colour_space": "bgr"},
             "pixel_convention": "continuous; image spans [0,W]x[0,H]; pixel (c,r) covers [c,c+1)x[r,r+1); boxes are pixel edges",
+            "definitions": {
+                "foot": "x_m, y_m: body centre on the ice (skate contact point); foot_u/v_px: its exact projection",
+                "velocity": "vx/vy_mps: exact time derivative of x/y_m (acceleration constant per frame interval)",
+                "impact_frame": "the frame whose interval holds the contact response; closing velocity uses that frame's pre-impact velocities",
+                "closing_velocity": "(v_a - v_b) . (p_b - p_a)/|p_b - p_a| (boards: v_a . outward normal), positive approaching",
+                "visibility": "visible body pixels / body pixels when drawn alone (sticks excluded)",
+            },
             "config": cfg.to_dict(),
             "objects": [
                 {"object_id": int(i), "role": r, "team": t, "class_name": str(c), "height_m": float(h)}
@@ -264,17 +313,23 @@ class ClipPaths:
 
 
 class H264Writer:
-    """H.264 (libx264, yuv420p) mp4 writer through PyAV, the fps as time base."""
+    """H.264 (libx264, yuv420p) mp4 writer through PyAV, the fps as time base.
 
-    def __init__(self, path: Path, width: int, height: int, fps: int, crf: int = 23, preset: str = "veryfast") -> None:
+    ``threads=0`` lets libx264 choose. The file carries no creation time (bitexact), but its
+    bytes can still differ slightly between runs (libx264 with PyAV-owned frame buffers); the
+    decoded frames match the rendered ones to codec precision and the truth is byte-identical."""
+
+    def __init__(self, path: Path, width: int, height: int, fps: int, crf: int = 23, preset: str = "veryfast",
+                 threads: int = 0) -> None:
         import av
 
-        self.container = av.open(str(path), mode="w", format="mp4")
+        # bitexact: no creation time or encoder version in the file, so a seed gives the same bytes
+        self.container = av.open(str(path), mode="w", format="mp4", container_options={"fflags": "+bitexact"})
         stream = self.container.add_stream("libx264", rate=Fraction(int(fps), 1))
         stream.width, stream.height = width, height
         stream.pix_fmt = "yuv420p"
         stream.time_base = Fraction(1, int(fps))
-        stream.options = {"crf": str(crf), "preset": preset}
+        stream.options = {"crf": str(crf), "preset": preset, "flags": "+bitexact", "threads": str(int(threads))}
         self.stream = stream
         self.n = 0
 

@@ -431,7 +431,35 @@ class _GameSim:
         for i, last, acc in self.impulse:
             if frame <= last:
                 a[i] += acc
+        self._boards(a, frame, t)
         return a
+
+    def _boards(self, a: FloatArray, frame: int, t: float) -> None:
+        """The boards as a stiff wall: a body that would come closer than its radius during this
+        frame interval, moving outward, bounces (restitution 0.15) within the interval. A new
+        contact faster than MIN_IMPACT_CLOSING_MPS is recorded at this frame with this frame's
+        (pre-impact) velocity."""
+        h = self.h
+        dist_b = self.rink.distance_to_boards(self.p)
+        n_out = self.rink.boards_normal(self.p)
+        vn = np.sum(self.v * n_out, axis=1)
+        vn_next = np.sum((self.v + a * h) * n_out, axis=1)
+        reach = dist_b - np.maximum(vn, 0.0) * h - np.maximum(vn_next, 0.0) * h
+        for i in range(self.n):
+            if dist_b[i] > self.radius[i] + 0.25:
+                self.board_contact.discard(i)
+            if reach[i] > self.radius[i] or vn_next[i] <= 0:
+                continue
+            a[i] -= n_out[i] * (vn_next[i] + 0.15 * max(vn[i], 0.0)) / h
+            if i in self.board_contact or vn[i] <= MIN_IMPACT_CLOSING_MPS:
+                continue
+            self.board_contact.add(i)
+            scripted = any(not ev.done and ev.kind == "boards" and ev.members == (i,) for ev in self.events)
+            q = self.p[i] + n_out[i] * dist_b[i]
+            self.impacts.append(Impact(frame, i, -1, "player-boards", float(vn[i]), float(q[0]), float(q[1]), scripted))
+            for ev in self.events:
+                if not ev.done and ev.kind == "boards" and ev.members == (i,):
+                    self._end_event(ev, t)
 
     def _contacts(self, frame: int, t: float) -> None:
         n_imp = max(1, round(IMPACT_S * self.cfg.fps))
@@ -466,24 +494,6 @@ class _GameSim:
                 for ev in self.events:
                     if not ev.done and ev.kind == "collision" and set(ev.members) == {i, j}:
                         self._end_event(ev, t)
-        dist_b = self.rink.distance_to_boards(self.p)
-        n_out = self.rink.boards_normal(self.p)
-        for i in range(self.n):
-            if dist_b[i] > self.radius[i] + 0.25:
-                self.board_contact.discard(i)
-                continue
-            vn = float(np.dot(self.v[i], n_out[i]))
-            if dist_b[i] > self.radius[i] or i in self.board_contact or vn <= MIN_IMPACT_CLOSING_MPS:
-                continue
-            self.board_contact.add(i)
-            scripted = any(not ev.done and ev.kind == "boards" and ev.members == (i,) for ev in self.events)
-            q = self.p[i] + n_out[i] * dist_b[i]
-            self.impacts.append(Impact(frame, i, -1, "player-boards", vn, float(q[0]), float(q[1]), scripted))
-            dv = -(1 + 0.15) * vn * n_out[i]
-            self.impulse.append((i, frame, dv / self.h))  # the boards are stiff: one frame
-            for ev in self.events:
-                if not ev.done and ev.kind == "boards" and ev.members == (i,):
-                    self._end_event(ev, t)
 
     def _update_play(self, t: float) -> None:
         if t >= self.t_waypoint:

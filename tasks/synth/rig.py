@@ -59,7 +59,7 @@ def placement(cfg: ClipConfig, rng: np.random.Generator) -> RigPlacement:
     elif cfg.camera == "panning":
         hfov = math.radians(float(rng.uniform(40.0, 58.0)))
     else:
-        hfov = math.radians(float(rng.uniform(14.0, 22.0)))
+        hfov = math.radians(float(rng.uniform(20.0, 30.0)))
     return RigPlacement(x, y, z, hfov)
 
 

@@ -542,9 +542,10 @@ class Arena:
         ray = np.c_[np.zeros(hgt), rows - hgt / 2, np.full(hgt, cam.focal_px)]
         down = (ray @ camera_matrices(cam)[1])[:, 2] < 0
         eff = np.where(down & np.isfinite(eff), eff, 0.0)
+        # the finest level whose texels are at most 1.6× denser than the image's ground sampling
         level = np.full(hgt, len(LEVELS_PPM) - 1, dtype=np.int64)
         for i in range(len(LEVELS_PPM) - 1, -1, -1):
-            level = np.where(eff * 1.6 >= LEVELS_PPM[i] * (0.5 if i else 0.0), i, level)
+            level = np.where(LEVELS_PPM[i] <= 1.6 * eff, i, level)
         frame = np.empty((hgt, wid, 3), np.uint8)
         start = 0
         while start < hgt:

@@ -64,7 +64,8 @@ class TrackerConfig:
         n_init: consecutive hits for a tentative track to be confirmed.
         max_lost_s: seconds a confirmed track may go unmatched before it is removed.
         ema: StrongSORT feature momentum.
-        gate_chi2: χ² threshold (2 dof) of the Mahalanobis gate; 9.21 is the 99 % quantile.
+        gate_chi2: χ² threshold (2 dof) of the Mahalanobis gate (16 ≈ the 99.97 % quantile:
+            loose, as box-derived foot points have heavy-tailed errors).
         rink_accel_std: white-noise acceleration of skaters, m/s².
         pixel_accel_std: white-noise acceleration in the pixel filter, box heights per s².
         foot_rel_std / foot_min_std_px: foot-point pixel noise (share of box height, floor).
@@ -84,7 +85,7 @@ class TrackerConfig:
     n_init: int = 3
     max_lost_s: float = 3.0
     ema: float = 0.9
-    gate_chi2: float = 9.21
+    gate_chi2: float = 16.0
     rink_accel_std: float = 8.0
     pixel_accel_std: float = 6.0
     foot_rel_std: float = 0.05

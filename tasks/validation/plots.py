@@ -52,12 +52,17 @@ def sensitivity_plot(summary: pd.DataFrame, path: str | Path, mode: str = "endpo
     s = summary[summary["mode"] == mode].copy()
     s["abs_offset"] = s["offset_px"].abs()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110, sharey=True)
+    regions = sorted(s["region"].unique())
+    offsets = sorted(s["abs_offset"].unique())
+    colours = {r: f"C{i % 10}" for i, r in enumerate(regions)}
+    styles = {o: ("-", "--", ":", "-.")[i % 4] for i, o in enumerate(offsets)}
     for ax, axis in zip(axes, ("x", "y"), strict=True):
         sub = s[s["axis"] == axis]
         for (region, off), g in sub.groupby(["region", "abs_offset"], sort=True):
             gg = g.groupby("window_frames")["mean_abs_change_mps"].mean()
-            ax.plot(gg.index, gg.to_numpy(), marker="o", label=f"{region} ±{off:g}px")
-        ax.set_title(f"foot point off in {axis} ({mode})")
+            ax.plot(gg.index, gg.to_numpy(), marker="o", color=colours[region], linestyle=styles[off],
+                    label=f"region {region} ±{off:g} px")
+        ax.set_title(f"foot point off in image {axis} ({mode}; mean over cameras)")
         ax.set_xlabel("window (frames)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("mean |speed change| (m/s)")

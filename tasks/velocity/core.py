@@ -279,7 +279,7 @@ def _linear(s: _Segment, fps: float, cfg: VelocityConfig) -> tuple[FloatArray, F
 
 
 def _kalman_batched(
-    segs: list[_Segment], fps: float, cfg: VelocityConfig, budget_steps: int = 60_000
+    segs: list[_Segment], fps: float, cfg: VelocityConfig, budget_steps: int = 120_000
 ) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
     out: list[tuple[FloatArray, FloatArray, FloatArray] | None] = [None] * len(segs)
     order = sorted(range(len(segs)), key=lambda i: -len(segs[i].observed))

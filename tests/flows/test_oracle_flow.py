@@ -69,3 +69,40 @@ def test_a_dask_local_cluster_gives_the_same_tables(
     report = _ingest(oracle_season, tmp_path / "wh", truth_replay_config, dask_local_workers=2)
     assert sorted(report.processed) == ["s1/game_fixed_s1", "s1/game_fixed_s2"]
     assert_same_tables(clean_tables, read_tables(tmp_path / "wh"))
+
+
+def test_a_killed_ingest_resumes_to_the_same_tables(
+    oracle_season: Path, truth_replay_config: Path, tmp_path: Path,
+    clean_tables: dict,  # type: ignore[type-arg]
+) -> None:
+    """SIGKILL the CLI (and its temporary server) once the first chunk is on disk, then rerun."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    wh = tmp_path / "wh"
+    env = {**os.environ, "PREFECT_HOME": str(tmp_path / "prefect")}
+    env.pop("PREFECT_API_URL", None)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rinkflow.cli", "ingest", str(oracle_season), "-s", "s1", "-w", str(wh),
+         "-c", str(truth_replay_config), "-q"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if list((wh / "cache" / "chunk").rglob("*.npz")):
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the ingest finished before it could be killed"
+        os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its temporary Prefect server
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert (wh / ".ingest.lock").exists()  # left behind by the killed process, taken over below
+    resumed = _ingest(oracle_season, wh, truth_replay_config)
+    assert not resumed.failed
+    assert_same_tables(clean_tables, read_tables(wh))

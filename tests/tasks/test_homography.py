@@ -23,7 +23,12 @@ from tasks.homography.draw import render_view
 from tasks.homography.geometry import apply_h
 from tasks.homography.measure import ground_error_m
 from tasks.homography.metrics import foot_errors_m, iou_part, iou_whole
-from tasks.homography.simulate import DetectorNoise, camera_path, simulate_landmarks, visible_landmarks
+from tasks.homography.simulate import (
+    DetectorNoise,
+    camera_path,
+    simulate_landmarks,
+    visible_landmarks,
+)
 from tasks.rink import NHL
 from tasks.synth.camera import Camera
 
@@ -281,20 +286,23 @@ def test_homography_series_validates_status_and_nan() -> None:
 
 def test_localize_chunk_carries_identities_and_registration_across_a_chunk_boundary() -> None:
     w, h = 320, 180
-    cams = [_small(c, w, h) for c in camera_path("zoom", 24, width_px=W, height_px=H, seed=2)]
+    cams = [_small(c, w, h) for c in camera_path("panning", 24, width_px=W, height_px=H, seed=2)]
     frames = [render_view(c.image_to_rink(), (w, h)) for c in cams]
     rng = np.random.default_rng(3)
     lms = [simulate_landmarks(c, rng, DetectorNoise(sigma_px=0.3, n_false=0.0, miss_rate=0.0)) for c in cams]
-    prior = cams[0].image_to_rink()  # as if the previous chunk had ended on this view
-    one = localize_chunk(frames, lms, NHL, image_wh=(w, h), prev_H=prior)
-    first = localize_chunk(frames[:12], lms[:12], NHL, image_wh=(w, h), prev_H=prior)
+    for i in range(6, 18):  # the middle frames see at most 2 landmarks (occlusion, zoom)
+        lms[i] = lms[i][np.arange(min(2, len(lms[i])))]
+    one = localize_chunk(frames, lms, NHL, image_wh=(w, h))
+    first = localize_chunk(frames[:12], lms[:12], NHL, image_wh=(w, h))
     second = localize_chunk(frames[12:], lms[12:], NHL, image_wh=(w, h), prev_gray=first.last_gray, prev_H=first.last_H)
     assert first.interframe[0] is None and second.interframe[0] is not None
     meas = first.measured + second.measured
     inter = first.interframe + second.interframe
     assert [m.H is None for m in meas] == [m.H is None for m in one.measured]
+    assert all(m.H is None for m in meas[6:18]) and all(m.H is not None for m in meas[:6])
     ser = stabilize(meas, inter, image_wh=(w, h))
     assert ser.coverage == 1.0
+    assert (ser.status[6:18] == FrameStatus.PROPAGATED.value).all()
     probe = np.array([[160.0, 120.0], [60.0, 160.0]])
     errs = [ground_error_m(ser.H[i], cams[i].image_to_rink(), probe).max() for i in range(len(cams))]
     assert max(errs) < 0.3

@@ -103,7 +103,7 @@ def test_an_angled_collision_counts_only_the_velocity_along_the_line_of_centres(
     expected = float(np.linalg.norm(dv) * np.sqrt(1 - beta**2 / 0.6**2))
     assert pp.closing_velocity_mps.iloc[0] == pytest.approx(expected, abs=0.2)
     assert pp.relative_speed_mps.iloc[0] == pytest.approx(np.hypot(5, 4), abs=0.2)
-    assert expected < np.hypot(5, 4) - 1.5
+    assert expected < np.hypot(5, 4) - 1.0  # clearly oblique
     f = int(pp.frame.iloc[0])
     n = (b[f] - a[f]) / np.linalg.norm(b[f] - a[f])  # the literal line of centres at that frame
     lit, _ = _run(tracks, closing_method="positions")

@@ -70,8 +70,8 @@ def test_long_game_holds_board_impacts_and_keeps_everyone_inside_the_boards() ->
     m = simulate(cfg, np.random.default_rng(2))
     kinds = {im.kind for im in m.impacts}
     assert {"player-player", "player-boards"} <= kinds
-    d = NHL.distance_to_boards(m.xy_m.reshape(-1, 2))
-    assert d.min() > 0.0
+    gap = NHL.distance_to_boards(m.xy_m.reshape(-1, 2)).reshape(m.xy_m.shape[:2]) - m.radius_m[None, :]
+    assert gap.min() > -1e-9  # bodies touch the boards but never pass into them
     assert all(im.closing_velocity_mps > 0 for im in m.impacts)
 
 
@@ -164,3 +164,14 @@ def test_other_frame_rates_keep_physical_speeds_and_scale_the_window(fps: int) -
     speed = np.linalg.norm(m.v_mps[:, 0], axis=1)
     assert 4.0 <= speed.max() <= 6.0
     assert np.abs(np.diff(speed)).max() * fps <= 3.0 + 1e-9
+
+
+def test_blur_noise_and_lighting_change_pixels_but_never_the_truth() -> None:
+    base = {"camera": "panning", "seed": 4, "n_frames": 8, **TINY}
+    img0, t0 = PreparedClip(ClipConfig(blur=0.0, noise_sigma=0.0, **base)).render(6)
+    img1, t1 = PreparedClip(ClipConfig(blur=2.5, noise_sigma=6.0, lighting=0.5, **base)).render(6)
+    assert np.array_equal(t0.xyxy, t1.xyxy, equal_nan=True)
+    assert np.array_equal(t0.lm_visible, t1.lm_visible)
+    assert np.allclose(t0.H_image_to_rink, t1.H_image_to_rink)
+    assert img1.mean() < 0.8 * img0.mean()  # dimmer
+    assert np.abs(img1.astype(int) - img0.astype(int)).mean() > 5

@@ -163,3 +163,26 @@ def test_randomize_varies_camera_lighting_and_colours_deterministically() -> Non
     assert max(c.lighting for c in cfgs) - min(c.lighting for c in cfgs) > 0.3
     assert all(math.isfinite(c.noise_sigma) for c in cfgs)
     assert randomize(1, scenario="study3").region in ("A", "B", "C", "D")
+
+
+def test_the_mp4_decodes_to_the_rendered_frames_in_order(tmp_path: Path) -> None:
+    import cv2
+
+    cfg = ClipConfig(camera="panning", seed=9, n_frames=12, noise_sigma=0.0, **TINY)
+    paths = write_clip(cfg, tmp_path)
+    assert paths.video is not None
+    clip = PreparedClip(cfg)
+    ref = [clip.render(k)[0].astype(float) for k in range(cfg.n_frames)]
+    cap = cv2.VideoCapture(str(paths.video))
+    decoded = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        decoded.append(frame.astype(float))
+    cap.release()
+    assert len(decoded) == cfg.n_frames
+    for k in range(1, cfg.n_frames - 1):
+        own = np.mean((decoded[k] - ref[k]) ** 2)
+        assert 10 * np.log10(255**2 / own) > 25.0
+        assert own < np.mean((decoded[k] - ref[k + 1]) ** 2)

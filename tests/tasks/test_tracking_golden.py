@@ -36,8 +36,9 @@ def _online(cfg_name: str, g, dets, feats) -> dict[str, float]:
 
 
 def _metrics() -> dict[str, dict[str, float]]:
-    g = simulate_game(42, n_frames=150, camera="panning", width=960, height=540, n_per_team=5)
-    dets, _, feats = detections_from_truth(g, DetectionNoise(), seed=42)
+    g = simulate_game(42, n_frames=200, camera="panning", width=960, height=540, n_per_team=6)
+    noise = DetectionNoise(jitter=0.06, miss=0.12, false_positives=1.0, class_flip=0.05)  # "hard"
+    dets, _, feats = detections_from_truth(g, noise, seed=42)
     df = track_game(dets, feats, g.H, g.fps)
     keys = ("mota", "idf1", "hota", "id_switches", "false_positives", "misses", "ids_per_object")
     out = {

@@ -1,0 +1,123 @@
+"""Fitting a pinhole broadcast camera to landmark correspondences.
+
+The model has square pixels and the principal point at the image centre, so a frame has at
+most 7 parameters (position, pan, tilt, roll, focal length) instead of a homography's 8, and
+with a known position (the main camera does not move) only 4: pan, tilt, roll, focal length.
+Fewer parameters make zoomed-in, nearly affine views well-posed, and 3 landmarks enough when
+the position is known.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import least_squares
+
+from tasks.homography.types import CameraPose
+from tasks.rink import RinkTemplate
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _rotation(pan: float, tilt: float, roll: float) -> FloatArray:
+    """World → camera rotation (rows right, down, forward) of :class:`tasks.synth.camera.Camera`
+    with a roll about the view axis; written out (this runs inside the least-squares loop)."""
+    cp, sp = math.cos(pan), math.sin(pan)
+    ct, st = math.cos(tilt), math.sin(tilt)
+    cr, sr = math.cos(roll), math.sin(roll)
+    # right0 = (cp, -sp, 0); forward = (sp ct, cp ct, -st); down0 = forward × right0
+    d0x, d0y, d0z = -st * sp, -st * cp, -ct
+    return np.array(
+        [
+            [cr * cp + sr * d0x, -cr * sp + sr * d0y, sr * d0z],
+            [-sr * cp + cr * d0x, sr * sp + cr * d0y, cr * d0z],
+            [sp * ct, cp * ct, -st],
+        ]
+    )
+
+
+def project(pose: CameraPose, xy_m: npt.ArrayLike, image_wh: tuple[int, int]) -> tuple[FloatArray, FloatArray]:
+    """Pixels (N, 2) of ice points (N, 2) and their depth (N,) along the view axis."""
+    return _project(np.array([pose.x_m, pose.y_m, pose.z_m, pose.pan_rad, pose.tilt_rad, pose.roll_rad, math.log(pose.focal_px)]),
+                    np.asarray(xy_m, float).reshape(-1, 2), image_wh)
+
+
+def _project(p: FloatArray, xy: FloatArray, image_wh: tuple[int, int]) -> tuple[FloatArray, FloatArray]:
+    R = _rotation(p[3], p[4], p[5])
+    f = math.exp(p[6])
+    pts = np.c_[xy, np.zeros(len(xy))] - p[:3]
+    cam = pts @ R.T
+    depth = cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.stack([f * cam[:, 0] / depth + image_wh[0] / 2.0, f * cam[:, 1] / depth + image_wh[1] / 2.0], axis=1)
+    return uv, depth
+
+
+def generic_pose(uv: FloatArray, xy: FloatArray, rink: RinkTemplate, image_wh: tuple[int, int]) -> CameraPose:
+    """A rough start: a camera behind the near boards aimed at the landmarks, with the focal
+    length that matches their angular and pixel spreads."""
+    C = np.array([0.0, -(rink.half_width_m + 14.0), 11.0])
+    target = xy.mean(axis=0)
+    d = np.array([target[0] - C[0], target[1] - C[1], -C[2]])
+    pan = math.atan2(d[0], d[1])
+    tilt = math.atan2(-d[2], math.hypot(d[0], d[1]))
+    rays = np.c_[xy, np.zeros(len(xy))] - C
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    i, j = np.triu_indices(len(xy), 1)
+    ang = np.arccos(np.clip((rays[i] * rays[j]).sum(axis=1), -1, 1))
+    pix = np.linalg.norm(uv[i] - uv[j], axis=1)
+    good = ang > 1e-4
+    f = float(np.median(pix[good] / ang[good])) if good.any() else float(image_wh[0])
+    # shift the aim so the landmarks' image centroid matches
+    pose = CameraPose(float(C[0]), float(C[1]), float(C[2]), pan, tilt, 0.0, max(f, 1.0))
+    uv0, _ = project(pose, xy, image_wh)
+    du, dv = (uv.mean(axis=0) - uv0.mean(axis=0)) / pose.focal_px
+    return CameraPose(pose.x_m, pose.y_m, pose.z_m, pan - float(du), tilt - float(dv), 0.0, pose.focal_px)
+
+
+def fit_pose(
+    uv: npt.ArrayLike,
+    xy: npt.ArrayLike,
+    image_wh: tuple[int, int],
+    init: CameraPose,
+    *,
+    free_centre: bool,
+    scale_px: float,
+) -> tuple[CameraPose, FloatArray, float]:
+    """Robust least-squares camera fit.
+
+    Args:
+        uv: (N, 2) image points; xy: (N, 2) their rink positions.
+        init: starting pose (its position is kept when ``free_centre`` is False).
+        scale_px: residual scale of the robust (Huber) loss.
+    Returns:
+        the pose, (N,) pixel residuals, and the robust cost.
+    """
+    u = np.asarray(uv, float).reshape(-1, 2)
+    x = np.asarray(xy, float).reshape(-1, 2)
+    p0 = np.array([init.x_m, init.y_m, init.z_m, init.pan_rad, init.tilt_rad, init.roll_rad, math.log(init.focal_px)])
+    free = np.array([free_centre] * 3 + [True] * 4)
+    if len(u) < 3:
+        free[5] = False  # too few points to see roll: keep the level horizon
+
+    def residual(q: FloatArray) -> FloatArray:
+        p = p0.copy()
+        p[free] = q
+        proj, depth = _project(p, x, image_wh)
+        r = (proj - u).ravel()
+        r[~np.isfinite(r)] = 1e4
+        bad = np.repeat(depth <= 0, 2)
+        r[bad] = 1e4
+        return r
+
+    xs = np.array([1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 0.05])[free]
+    sol = least_squares(
+        residual, p0[free], loss="huber", f_scale=scale_px, x_scale=xs, max_nfev=60, ftol=1e-6, xtol=1e-7
+    )
+    p = p0.copy()
+    p[free] = sol.x
+    pose = CameraPose(float(p[0]), float(p[1]), float(p[2]), float(p[3]), float(p[4]), float(p[5]), float(math.exp(p[6])))
+    res = residual(sol.x).reshape(-1, 2)
+    return pose, np.linalg.norm(res, axis=1), float(sol.cost)
