@@ -87,11 +87,15 @@ def run_clip(mode: str, seed: int, frames: int, width: int, height: int, detecto
     ours = score_clip(series.H, H_true, (width, height), fr, uv, xy, rink, iou_every=3)
     base_H = np.stack([m.H if m.H is not None else np.full((3, 3), np.nan) for m in per_frame])
     base = score_clip(base_H, H_true, (width, height), fr, uv, xy, rink, iou_every=3)
+    # ours on exactly the frames the per-frame method covers (a like-for-like accuracy check)
+    common_H = np.where(np.isnan(base_H).any(axis=(1, 2))[:, None, None], np.nan, series.H)
+    common = score_clip(common_H, H_true, (width, height), fr, uv, xy, rink, iou_every=3)
     n = len(imgs)
     status = {s: int((series.status == s).sum()) for s in ("measured", "propagated", "interpolated", "missing")}
     lm_counts = np.array([len(lm) for lm in lms])
     return {
         "clip": cfg.clip_id, "mode": mode, "frames": n, "ours": ours.__dict__, "per_frame": base.__dict__,
+        "ours_on_per_frame_frames": common.__dict__,
         "status": status, "frames_lt4_landmarks": int((lm_counts < 4).sum()),
         "s_per_frame": {"decode": t_decode / n, "localize_chunk": (t2 - t1) / n, "stabilize": (t3 - t2) / n,
                         "per_frame_baseline": (t4 - t3) / n},
@@ -131,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|---|")
     for mode in args.modes:
         sel = [r for r in rows if r["mode"] == mode]
-        for key, label in (("ours", "rinkflow"), ("per_frame", "per-frame (published)")):
+        for key, label in (("ours", "rinkflow"), ("per_frame", "per-frame (published)"),
+                           ("ours_on_per_frame_frames", "rinkflow, same frames as per-frame")):
             a = _agg(sel, key)
             print(f"| {mode} | {label} | {a['coverage']:.3f} | {a['iou_part_mean']:.4f} | {a['iou_whole_mean']:.4f} | "
                   f"{a['foot_median_m']:.3f} | {a['foot_p95_m']:.3f} |")

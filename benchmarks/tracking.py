@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/tracking.py                      # held-out constructed clips
     .venv/bin/python benchmarks/tracking.py --seeds 0-3          # the tuning seeds
-    .venv/bin/python benchmarks/tracking.py --clips DIR          # oracle renders (tasks/synth)
+    .venv/bin/python benchmarks/tracking.py --oracle             # rendered oracle clips (tasks/synth)
     .venv/bin/python benchmarks/tracking.py --speed-only
 
 Trackers compared (all on the same detections):
@@ -35,10 +35,10 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tasks.detection.types import Detections  # noqa: E402
-from tasks.tracking import PRESETS, RinkTracker, track_game  # noqa: E402
-from tasks.tracking.metrics import evaluate_tracks  # noqa: E402
-from tasks.tracking.simulate import DetectionNoise, detections_from_truth, simulate_game  # noqa: E402
+from tasks.detection.types import Detections
+from tasks.tracking import PRESETS, RinkTracker, track_game
+from tasks.tracking.metrics import evaluate_tracks
+from tasks.tracking.simulate import DetectionNoise, detections_from_truth, simulate_game
 
 NOISE = {
     "clean": DetectionNoise(jitter=0.0, miss=0.0, false_positives=0.0, class_flip=0.0),
@@ -99,6 +99,32 @@ def clip_inputs_simulated(seed: int, frames: int, camera: str, noise: str, per_t
     g = simulate_game(seed, frames, camera=camera, n_per_team=per_team)
     dets, _, feats = detections_from_truth(g, NOISE[noise], seed=seed)
     return g.objects, dets, feats, g.H, g.fps
+
+
+def clip_inputs_oracle(seed: int, frames: int, camera: str, noise: str, width: int = 960, height: int = 540
+                       ) -> tuple[pd.DataFrame, list[Detections], list[np.ndarray], np.ndarray, float]:
+    """Render an oracle ``game`` clip in memory (tasks.synth), perturb its truth boxes, and
+    compute appearance features from the rendered pixels."""
+    from tasks.synth.clip import render_frames
+    from tasks.synth.config import ClipConfig
+    from tasks.tracking import appearance_features
+    from tasks.tracking.simulate import perturb_truth_boxes
+
+    cfg = ClipConfig(scenario="game", camera=camera, seed=seed, n_frames=frames, width=width, height=height)
+    rng = np.random.default_rng(seed + 15485863)
+    rows, dets, feats, Hs = [], [], [], []
+    for img, tr in render_frames(cfg):
+        keep = np.flatnonzero(tr.in_frame & np.isfinite(tr.xyxy).all(axis=1))
+        for k in keep:
+            rows.append((tr.frame, int(tr.object_id[k]), *tr.xyxy[k].astype(float), float(tr.visibility[k]),
+                         str(tr.role[k]), str(tr.team[k])))
+        d, _ = perturb_truth_boxes(tr.xyxy[keep].astype(float), tr.visibility[keep], tr.role[keep], tr.team[keep],
+                                   NOISE[noise], rng, width, height)
+        dets.append(d)
+        feats.append(appearance_features(img, d))
+        Hs.append(tr.H_image_to_rink)
+    truth = pd.DataFrame(rows, columns=["frame", "object_id", "x1", "y1", "x2", "y2", "visibility", "role", "team"])
+    return truth, dets, feats, np.stack(Hs), float(cfg.fps)
 
 
 def evaluate_clip(truth: pd.DataFrame, dets: list[Detections], feats: list[np.ndarray], H: np.ndarray,
@@ -181,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", default="clean,noisy,hard")
     ap.add_argument("--per-team", type=int, default=5, help="skaters per team (plus a goalie; 2 referees)")
     ap.add_argument("--trackers", default="sort,bytetrack,strongsort_app,iou_pixel,ours_online,ours")
-    ap.add_argument("--clips", type=Path, help="folder of oracle clips (<id>.truth/ + <id>.mp4)")
+    ap.add_argument("--oracle", action="store_true",
+                    help="render tasks.synth game clips (960x540) and use pixel appearance features")
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument("--json", type=Path, help="write all per-clip metrics here")
@@ -191,18 +218,16 @@ def main(argv: list[str] | None = None) -> int:
     which = args.trackers.split(",")
     if not args.speed_only:
         groups: dict[str, list[dict[str, dict[str, float]]]] = {}
-        if args.clips:
-            from benchmarks.tracking_oracle import oracle_clips  # type: ignore[import-not-found]
-
-            for key, inputs in oracle_clips(args.clips):
-                groups.setdefault(key, []).append(evaluate_clip(*inputs, which))
-        else:
-            for noise in args.noise.split(","):
-                for camera in args.cameras.split(","):
-                    key = f"{camera}/{noise}"
-                    for seed in _seeds(args.seeds):
+        for noise in args.noise.split(","):
+            for camera in args.cameras.split(","):
+                key = f"{'oracle' if args.oracle else 'constructed'} {camera}/{noise}"
+                for seed in _seeds(args.seeds):
+                    if args.oracle:
+                        inputs = clip_inputs_oracle(seed, args.frames, camera, noise)
+                    else:
                         inputs = clip_inputs_simulated(seed, args.frames, camera, noise, args.per_team)
-                        groups.setdefault(key, []).append(evaluate_clip(*inputs, which))
+                    groups.setdefault(key, []).append(evaluate_clip(*inputs, which))
+                    print(f"  done {key} seed {seed}", file=sys.stderr, flush=True)
         for key, per_clip in groups.items():
             table = summarise(per_clip)
             print(f"\n### {key} ({len(per_clip)} clips × {args.frames} frames)\n")

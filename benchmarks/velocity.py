@@ -20,6 +20,7 @@ Clips are rendered once (truth only, no video for truth sources) into ``data/ben
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib
 import json
 import sys
@@ -143,7 +144,13 @@ METHODS: dict[str, dict[str, Any]] = {
 
 
 def ensure_clip(cfg: ClipConfig, cache: Path, video: bool) -> tuple[Path, Path | None]:
+    """Render ``cfg`` into the cache once; a cached clip of the same id but another config
+    (frames, size, …) is kept and this one goes to a config-hash subfolder."""
+    want = json.loads(json.dumps(cfg.to_dict()))
     tdir = cache / f"{cfg.clip_id}.truth"
+    if tdir.exists() and json.loads((tdir / "meta.json").read_text()).get("config") != want:
+        cache = cache / hashlib.sha1(json.dumps(want, sort_keys=True).encode()).hexdigest()[:10]
+        tdir = cache / f"{cfg.clip_id}.truth"
     vid = cache / f"{cfg.clip_id}.mp4"
     if not tdir.exists() or (video and not vid.exists()):
         write_clip(cfg, cache, video=video)
@@ -161,10 +168,12 @@ def run_estimators(inp: ClipInput, fps: float, methods: dict[str, dict[str, Any]
 
 def study3(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str, Any]:
     rows = []
+    regions = ("A", "D") if args.quick else REGIONS
+    movements = ("lateral", "towards_camera") if args.quick else MOVEMENTS
     for seed in args.study_seeds:
         for cam in CAMERA_MODES:
-            for region in REGIONS:
-                for mov in MOVEMENTS:
+            for region in regions:
+                for mov in movements:
                     cfg = ClipConfig(scenario="study3", camera=cam, region=region, movement=mov, seed=seed,
                                      n_frames=args.study_frames, width=1280, height=720, fps=30)
                     tdir, vid = ensure_clip(cfg, args.cache, args.video)
@@ -290,6 +299,22 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
     return res
 
 
+def speed(n_tracks: int = 20, n_frames: int = 9000) -> None:
+    """Throughput of each estimator on synthetic tracks (rows per second, one process)."""
+    rng = np.random.default_rng(0)
+    parts = []
+    for tid in range(n_tracks):
+        t = np.arange(n_frames) / 30.0
+        xy = np.stack([10 * np.sin(t / 5 + tid), 5 * np.cos(t / 7 + tid)], axis=1) + rng.normal(0, 0.05, (n_frames, 2))
+        parts.append(pd.DataFrame({"frame": np.arange(n_frames), "track_id": tid, "x_m": xy[:, 0], "y_m": xy[:, 1]}))
+    df = pd.concat(parts, ignore_index=True)
+    for m in ("window", "savgol", "butter", "kalman"):
+        t0 = time.perf_counter()
+        estimate_velocities(df, 30.0, m)
+        dt = time.perf_counter() - t0
+        print(f"speed {m:8s} {len(df)} rows in {dt:.2f} s = {len(df) / dt:,.0f} rows/s")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--source", default="truth-boxes", help="truth-boxes | truth-foot | module:function")
@@ -305,7 +330,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-study", action="store_true")
     ap.add_argument("--skip-game", action="store_true")
     ap.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
+    ap.add_argument("--speed", action="store_true", help="only time the estimators on synthetic tracks")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: study3 regions A, D × lateral, towards_camera; one game clip")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.game_seeds, args.game_cameras = [9101], ["fixed"]
+    if args.speed:
+        speed()
+        return 0
     if args.source in SOURCES:
         source = SOURCES[args.source]
     else:

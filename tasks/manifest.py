@@ -115,6 +115,15 @@ def _path(value: Any, base: Path) -> Path | None:
     return p if p.is_absolute() else (base / p)
 
 
+def _rink_spec(value: Any, base: Path) -> str:
+    """A preset name as is; a template file (``.json``/``.yaml``) resolved against ``base``."""
+    text = _opt_str(value) or "nhl"
+    if Path(text).suffix.lower() in (".json", ".yaml", ".yml"):
+        p = Path(text).expanduser()
+        return str(p if p.is_absolute() else base / p)
+    return text
+
+
 def game_from_record(record: Mapping[str, Any], base: Path, season: str | None, where: str) -> GameSpec:
     """Build a :class:`GameSpec` from one manifest row; ``where`` names it in errors."""
     unknown = sorted(set(record) - set(FIELDS))
@@ -147,7 +156,7 @@ def game_from_record(record: Mapping[str, Any], base: Path, season: str | None, 
             light_colour=_opt_str(record.get("light_colour")),
             dark_colour=_opt_str(record.get("dark_colour")),
             fps=fps,
-            rink=_opt_str(record.get("rink")) or "nhl",
+            rink=_rink_spec(record.get("rink"), base),
             roster=_path(record.get("roster"), base),
             events=_path(record.get("events"), base),
         )

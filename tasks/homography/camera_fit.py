@@ -121,3 +121,55 @@ def fit_pose(
     pose = CameraPose(float(p[0]), float(p[1]), float(p[2]), float(p[3]), float(p[4]), float(p[5]), float(math.exp(p[6])))
     res = residual(sol.x).reshape(-1, 2)
     return pose, np.linalg.norm(res, axis=1), float(sol.cost)
+
+
+def fit_shared_centre(
+    uv: list[FloatArray], xy: list[FloatArray], poses: list[CameraPose], image_wh: tuple[int, int], scale_px: float
+) -> tuple[FloatArray, list[CameraPose]]:
+    """Joint fit of one camera position and per-frame pan, tilt, roll, focal length.
+
+    A broadcast camera pans and zooms about a fixed point; one zoomed-in frame hardly tells its
+    distance from its focal length, but frames looking in different directions triangulate it.
+
+    Args:
+        uv, xy: per frame, (K_j, 2) inlier pixels and their rink positions.
+        poses: per frame, a starting pose (its position seeds the shared one).
+        scale_px: residual scale of the robust (Huber) loss.
+    Returns:
+        the position (3,) and the per-frame poses.
+    """
+    from scipy.sparse import lil_matrix
+
+    J = len(poses)
+    C0 = np.median(np.array([[p.x_m, p.y_m, p.z_m] for p in poses]), axis=0)
+    q0 = np.concatenate([C0] + [np.array([p.pan_rad, p.tilt_rad, p.roll_rad, math.log(p.focal_px)]) for p in poses])
+    counts = [len(u) for u in uv]
+    n_res = 2 * sum(counts)
+    sparsity = lil_matrix((n_res, len(q0)), dtype=int)
+    row = 0
+    for j, k in enumerate(counts):
+        sparsity[row : row + 2 * k, :3] = 1
+        sparsity[row : row + 2 * k, 3 + 4 * j : 7 + 4 * j] = 1
+        row += 2 * k
+
+    def residual(q: FloatArray) -> FloatArray:
+        out = []
+        for j in range(J):
+            p = np.concatenate([q[:3], q[3 + 4 * j : 7 + 4 * j]])
+            proj, depth = _project(p, xy[j], image_wh)
+            r = (proj - uv[j]).ravel()
+            r[~np.isfinite(r)] = 1e4
+            r[np.repeat(depth <= 0, 2)] = 1e4
+            out.append(r)
+        return np.concatenate(out)
+
+    xs = np.concatenate([[1.0, 1.0, 1.0]] + [[0.01, 0.01, 0.01, 0.05]] * J)
+    sol = least_squares(residual, q0, loss="huber", f_scale=scale_px, x_scale=xs, jac_sparsity=sparsity,
+                        max_nfev=300, ftol=1e-8, xtol=1e-8)
+    q = sol.x
+    out_poses = [
+        CameraPose(float(q[0]), float(q[1]), float(q[2]), float(q[3 + 4 * j]), float(q[4 + 4 * j]),
+                   float(q[5 + 4 * j]), float(math.exp(q[6 + 4 * j])))
+        for j in range(J)
+    ]
+    return np.asarray(q[:3], dtype=np.float64), out_poses

@@ -8,10 +8,12 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
 from tasks.detection.types import LandmarkDetections
+from tasks.homography.camera_fit import fit_shared_centre
 from tasks.homography.interframe import InterframeConfig, interframe
 from tasks.homography.measure import MeasureConfig, measure_frame
 from tasks.homography.types import CameraPrior, FrameHomography, LocalisationError
@@ -51,6 +53,8 @@ def localize_chunk(
     interframe_config: InterframeConfig = InterframeConfig(),
     max_carry_frames: int = 300,
     cold_start_every: int = 15,
+    retry_below: float = 0.9,
+    shared_centre: bool = False,
 ) -> ChunkLocalisation:
     """Measure every frame of a chunk and register consecutive frames.
 
@@ -64,6 +68,10 @@ def localize_chunk(
             stops serving as identity prior after this many frames.
         cold_start_every: while a carried prior exists, a frame whose prior-based fit fails
             tries a cold start only every this many frames.
+        shared_centre: experimental, off by default: when fewer than ``retry_below`` of the
+            frames are measured (or the view is zoomed in), triangulate one camera position from
+            the measured frames and measure the chunk again with it (pan/tilt/roll/focal only).
+            Not yet shown to help on the benchmark clips.
     """
     if cold_start_every < 1 or max_carry_frames < 1:
         raise LocalisationError(
@@ -71,24 +79,57 @@ def localize_chunk(
         )
     if masks is not None and len(masks) != len(landmarks):
         raise LocalisationError(f"localize_chunk: masks ({len(masks)}) and landmarks ({len(landmarks)}) differ in length")
-    measured: list[FrameHomography] = []
     inter: list[FloatArray | None] = []
-    last_gray = None if prev_gray is None else np.asarray(prev_gray)
-    carried: FloatArray | None = None if prev_H is None else np.asarray(prev_H, dtype=np.float64)
-    age = 0
-    n = 0
+    last_gray = None if prev_gray is None else _gray(np.asarray(prev_gray))
+    first_has_prev = last_gray is not None
     prev_mask: npt.NDArray[np.generic] | None = None
+    n = 0
     for i, gray in enumerate(frames_gray):
         if i >= len(landmarks):
             raise LocalisationError(f"localize_chunk: more frames than landmark lists ({len(landmarks)})")
-        g = np.asarray(gray)
+        g = _gray(np.asarray(gray))
         M = (
             interframe(last_gray, g, prev_mask, guess=inter[-1] if inter else None, config=interframe_config)
             if last_gray is not None
             else None
         )
         inter.append(M)
-        if carried is not None and last_gray is not None:
+        last_gray = g
+        prev_mask = masks[i] if masks is not None else None
+        n += 1
+    if n != len(landmarks):
+        raise LocalisationError(f"localize_chunk: {n} frames but {len(landmarks)} landmark lists")
+    Hp = None if prev_H is None else np.asarray(prev_H, dtype=np.float64)
+    args = (landmarks, inter, rink, image_wh, Hp, first_has_prev, measure_config, max_carry_frames, cold_start_every)
+    measured, carried = _measure_pass(*args, prior, None)
+    centre = _shared_centre(measured, image_wh, measure_config, retry_below) if shared_centre else None
+    if centre is not None:
+        # a second pass with the camera position the chunk's measurements triangulate: zoomed-in
+        # views then need 3 landmarks and are no longer ambiguous (which end-zone circle?)
+        measured2, carried2 = _measure_pass(*args, prior, centre)
+        if sum(m.H is not None for m in measured2) >= sum(m.H is not None for m in measured):
+            measured, carried = measured2, carried2
+    return ChunkLocalisation(measured, inter, last_gray, carried)
+
+
+def _gray(g: npt.NDArray[np.generic]) -> npt.NDArray[np.uint8]:
+    if g.ndim == 3:
+        return np.asarray(cv2.cvtColor(g.astype(np.uint8), cv2.COLOR_BGR2GRAY))
+    return np.asarray(g, dtype=np.uint8)
+
+
+def _measure_pass(
+    landmarks: Sequence[LandmarkDetections], inter: list[FloatArray | None], rink: RinkTemplate,
+    image_wh: tuple[int, int], prev_H: FloatArray | None, first_has_prev: bool, measure_config: MeasureConfig,
+    max_carry_frames: int, cold_start_every: int, prior: CameraPrior, centre: FloatArray | None,
+) -> tuple[list[FrameHomography], FloatArray | None]:
+    """Measure every frame, carrying the latest homography through the registrations."""
+    measured: list[FrameHomography] = []
+    carried = prev_H
+    age = 0
+    for i, lm in enumerate(landmarks):
+        M = inter[i]
+        if carried is not None and (i > 0 or first_has_prev):
             if M is not None:
                 c = carried @ np.linalg.inv(M)
                 carried = c / c[2, 2]
@@ -100,18 +141,39 @@ def localize_chunk(
         # with a carried prior, retry the (costly) cold start only now and then
         cold = carried is None or age % cold_start_every == 0
         res = measure_frame(
-            landmarks[i], rink, carried, image_wh=image_wh, prior=prior, config=measure_config, allow_cold_start=cold
+            lm, rink, carried, image_wh=image_wh, prior=prior, config=measure_config, allow_cold_start=cold,
+            camera_centre_m=centre,
         )
         measured.append(res)
         if res.H is not None:
             carried, age = res.H, 0
-        last_gray = g if g.ndim == 2 else None
-        if last_gray is None:
-            import cv2
+    return measured, carried
 
-            last_gray = np.asarray(cv2.cvtColor(g.astype(np.uint8), cv2.COLOR_BGR2GRAY))
-        prev_mask = masks[i] if masks is not None else None
-        n += 1
-    if n != len(landmarks):
-        raise LocalisationError(f"localize_chunk: {n} frames but {len(landmarks)} landmark lists")
-    return ChunkLocalisation(measured, inter, None if last_gray is None else last_gray.astype(np.uint8), carried)
+
+def _shared_centre(
+    measured: list[FrameHomography], image_wh: tuple[int, int], config: MeasureConfig, retry_below: float
+) -> FloatArray | None:
+    """The camera position triangulated from the measured frames (joint fit), when a second
+    pass is worth it (too few frames measured, or a zoomed-in view) and enough frames agree."""
+    idx = [i for i, m in enumerate(measured) if m.camera is not None and len(m.uv_px) >= 4]
+    if len(idx) < 3:
+        return None
+    zoomed = np.median([measured[i].camera.focal_px for i in idx]) > 1.5 * image_wh[0]  # type: ignore[union-attr]
+    if len(idx) >= retry_below * len(measured) and not zoomed:
+        return None
+    C = np.array([[measured[i].camera.x_m, measured[i].camera.y_m, measured[i].camera.z_m] for i in idx])  # type: ignore[union-attr]
+    med = np.median(C, axis=0)
+    keep = [i for i, c in zip(idx, C, strict=True) if np.linalg.norm(c - med) < _CENTRE_AGREE_M]
+    if len(keep) < max(3, len(idx) // 2):
+        return None
+    keep = keep[:: max(1, len(keep) // _MAX_JOINT_FRAMES)]
+    centre, _ = fit_shared_centre(
+        [measured[i].uv_px for i in keep], [measured[i].xy_m for i in keep],
+        [measured[i].camera for i in keep],  # type: ignore[misc]
+        image_wh, config.ransac_px * image_wh[0] / 1280.0,
+    )
+    return centre if np.isfinite(centre).all() else None
+
+
+_CENTRE_AGREE_M = 6.0
+_MAX_JOINT_FRAMES = 60

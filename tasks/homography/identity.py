@@ -65,7 +65,7 @@ class IdentityConfig:
     max_total_hypotheses: int = 1_000_000
     min_margin: float = 1.0
     min_explained: float = 0.45
-    min_support: float = 1.5
+    min_support: float = 0.8
 
     def __post_init__(self) -> None:
         if not (self.gate_px > 0 and self.score_px > 0 and self.ambiguity_ratio >= 1):

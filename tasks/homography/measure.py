@@ -9,6 +9,7 @@ above the ice on the near side with a level horizon and a sensible focal length.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -49,6 +50,8 @@ class MeasureConfig:
         free_centre_min_inliers: with a prior, a fit that also moves the camera is preferred
             only with this many inliers ...
         max_centre_move_m: ... and when it moves the camera by less than this.
+        direct_min_inliers: with this many inliers and a homography that decomposes into a
+            clean plausible camera, the camera-model refit is skipped (speed).
         identity: identity-resolution settings.
     """
 
@@ -58,11 +61,16 @@ class MeasureConfig:
     min_extent_w: float = 0.06
     max_rmse_m: float = 1.0
     min_inliers_fixed: int = 3
-    free_centre_min_inliers: int = 10
-    max_centre_move_m: float = 1.5
+    free_centre_min_inliers: int = 6
+    max_centre_move_m: float = 5.0
+    direct_min_inliers: int = 15
     identity: IdentityConfig = field(default_factory=IdentityConfig)
 
     def __post_init__(self) -> None:
+        if self.min_inliers_fixed < 2 or self.free_centre_min_inliers < 4 or self.direct_min_inliers < 4:
+            raise LocalisationError(
+                f"MeasureConfig: need min_inliers_fixed >= 2, free_centre_min_inliers >= 4, direct_min_inliers >= 4; got {self}"
+            )
         if self.ransac_px <= 0 or self.min_inliers < 4 or not 0 <= self.min_spread < 1 or self.max_rmse_m <= 0:
             raise LocalisationError(
                 f"MeasureConfig: need ransac_px > 0, min_inliers >= 4, 0 <= min_spread < 1, max_rmse_m > 0; got {self}"
@@ -125,6 +133,11 @@ def _fit(
         # refit as a pinhole camera (7 parameters, no skew, centred principal point): better
         # posed than the 8-parameter homography in zoomed views, and checkable against the prior
         params = decompose_batch(Hr2i[None], image_wh, xy_in.mean(axis=0)[None])
+        if n_in >= config.direct_min_inliers and params["ortho_err"][0] < 0.03 and plausible_batch(
+            params, rink, prior, image_wh[0]
+        )[0]:
+            # many well-spread points: the homography already is a clean camera (fast path)
+            return _result(H, uv_in, xy_in, names, mask, n_landmarks, n_in, decompose(H, image_wh, xy_in.mean(axis=0)), config)
         fit = None
         if np.isfinite(params["focal_px"][0]) and params["ortho_err"][0] < 1.0:
             fit = fit_pose(uv_in, xy_in, image_wh, decompose(H, image_wh, xy_in.mean(axis=0)), free_centre=True, scale_px=thr)
@@ -145,6 +158,13 @@ def _fit(
         if reason:
             return FrameHomography.none(n_landmarks, f"implausible camera ({reason})")
         H = compose(camera, image_wh)
+    return _result(H, uv_in, xy_in, names, mask, n_landmarks, n_in, camera, config)
+
+
+def _result(
+    H: FloatArray, uv_in: FloatArray, xy_in: FloatArray, names: list[str], mask: npt.NDArray[np.bool_],
+    n_landmarks: int, n_in: int, camera: CameraPose | None, config: MeasureConfig,
+) -> FrameHomography:
     back = apply_h(H, uv_in)
     rmse = float(np.sqrt(np.mean(np.sum((back - xy_in) ** 2, axis=1))))
     if not rmse <= config.max_rmse_m:
@@ -206,14 +226,20 @@ def _fit_assignment(
     dets: LandmarkDetections, assignment: npt.NDArray[np.intp], rink: RinkTemplate,
     image_wh: tuple[int, int] | None, prior: CameraPrior, config: MeasureConfig,
     pose0: CameraPose | None = None,
+    prefer_fixed: bool = False,
 ) -> FrameHomography:
     """Fit the resolved correspondences: a free camera, and with ``pose0`` also one at its
-    position; the fixed-position fit wins unless the free one is well supported and agrees."""
+    position; the fixed-position fit wins unless the free one is well supported and agrees
+    (or always, with ``prefer_fixed``, when the position is known from many frames)."""
     cat = catalogue(rink)
     sel = np.flatnonzero(assignment >= 0)
     uv = dets.uv[sel].astype(np.float64)
     xy = cat.xy[assignment[sel]]
     names = [cat.names[i] for i in assignment[sel]]
+    if prefer_fixed and pose0 is not None and image_wh is not None:
+        fixed = _fit_fixed_centre(uv, xy, names, len(dets), pose0, rink, image_wh, prior, config)
+        if fixed.H is not None:
+            return fixed
     free = _fit(uv, xy, names, len(dets), rink, image_wh, prior, config)
     if pose0 is None or image_wh is None:
         return free
@@ -234,6 +260,7 @@ def measure_frame(
     prior: CameraPrior = CameraPrior(),
     config: MeasureConfig = MeasureConfig(),
     allow_cold_start: bool = True,
+    camera_centre_m: npt.ArrayLike | None = None,
 ) -> FrameHomography:
     """One frame's image→rink homography from its landmark detections.
 
@@ -247,6 +274,10 @@ def measure_frame(
             and for cold starts on group-only detections; without it only geometric checks run.
         allow_cold_start: whether to search identities without a prior when the prior-based
             fit fails (the search costs up to about a second on 2 cores).
+        camera_centre_m: (3,) the camera position when known (e.g. from
+            :func:`tasks.homography.camera_fit.fit_shared_centre` over many frames): the fit then
+            solves only pan, tilt, roll and focal length (3 landmarks suffice) and the cold
+            start only considers cameras near it.
     Returns:
         A :class:`FrameHomography`; ``H`` is None (with ``reason``) when no trustworthy
         estimate exists — fewer than 4 usable landmarks, ambiguous identities, degenerate
@@ -261,17 +292,22 @@ def measure_frame(
     if not np.isfinite(landmarks.uv).all():
         raise LocalisationError("measure_frame: landmark uv contains NaN/inf")
     width = image_wh[0] if image_wh else 1280
+    centre = None
+    if camera_centre_m is not None and image_wh is not None:
+        centre = np.asarray(camera_centre_m, dtype=np.float64).reshape(3)
+        prior = prior_around(centre, rink, prior)
     reasons: list[str] = []
     if prev_H is not None:
         Hp = np.asarray(prev_H, dtype=np.float64)
         if Hp.shape != (3, 3):
             raise LocalisationError(f"measure_frame: prev_H must be 3×3, got shape {Hp.shape}")
         if np.isfinite(Hp).all():
-            pose0 = _prior_pose(Hp, rink, image_wh, prior)
+            pose0 = _with_centre(_prior_pose(Hp, rink, image_wh, prior), centre)
             assignment = assign_with_prior(landmarks, rink, Hp, config.identity, width)
-            res = _fit_assignment(landmarks, assignment, rink, image_wh, prior, config, pose0)
+            fixed_centre = centre is not None and pose0 is not None
+            res = _fit_assignment(landmarks, assignment, rink, image_wh, prior, config, pose0, prefer_fixed=fixed_centre)
             if res.H is not None:
-                return _refine(landmarks, res, rink, image_wh, prior, config, pose0)
+                return _refine(landmarks, res, rink, image_wh, prior, config, pose0, prefer_fixed=fixed_centre)
             reasons.append(f"with prior: {res.reason}")
     named = np.char.str_len(landmarks.name.astype(str)) > 0
     if named.all():
@@ -294,7 +330,29 @@ def measure_frame(
     res = _fit_assignment(landmarks, cs.assignment, rink, image_wh, prior, config)
     if res.H is None:
         return FrameHomography.none(n, "; ".join([*reasons, f"cold start: {res.reason}"]))
-    return _refine(landmarks, res, rink, image_wh, prior, config)
+    pose0 = _with_centre(res.camera, centre)
+    if pose0 is not None:
+        fixed = _fit_assignment(landmarks, cs.assignment, rink, image_wh, prior, config, pose0, prefer_fixed=True)
+        res = fixed if fixed.H is not None else res
+    return _refine(landmarks, res, rink, image_wh, prior, config, pose0, prefer_fixed=pose0 is not None)
+
+
+def prior_around(centre: FloatArray, rink: RinkTemplate, prior: CameraPrior, box_m: float = 1.5) -> CameraPrior:
+    """``prior`` narrowed to cameras within ``box_m`` of ``centre`` (3,) on each axis."""
+    hw = rink.half_width_m
+    behind = (max(0.0, -(centre[1] + box_m) - hw), max(0.1, -(centre[1] - box_m) - hw))
+    return dataclasses.replace(
+        prior,
+        x_range_m=(float(centre[0] - box_m), float(centre[0] + box_m)),
+        y_behind_boards_m=behind,
+        z_range_m=(float(max(0.5, centre[2] - box_m)), float(centre[2] + box_m)),
+    )
+
+
+def _with_centre(pose: CameraPose | None, centre: FloatArray | None) -> CameraPose | None:
+    if pose is None or centre is None:
+        return pose
+    return dataclasses.replace(pose, x_m=float(centre[0]), y_m=float(centre[1]), z_m=float(centre[2]))
 
 
 def _prior_pose(
@@ -312,7 +370,7 @@ def _prior_pose(
 
 def _refine(
     dets: LandmarkDetections, res: FrameHomography, rink: RinkTemplate, image_wh: tuple[int, int] | None,
-    prior: CameraPrior, config: MeasureConfig, pose0: CameraPose | None = None,
+    prior: CameraPrior, config: MeasureConfig, pose0: CameraPose | None = None, prefer_fixed: bool = False,
 ) -> FrameHomography:
     """Re-resolve identities with the fitted homography (tight gate) and refit if it explains more."""
     assert res.H is not None
@@ -321,7 +379,7 @@ def _refine(
     assignment = assign_with_prior(dets, rink, res.H, tight, width)
     if int((assignment >= 0).sum()) <= res.n_inliers:
         return res
-    res2 = _fit_assignment(dets, assignment, rink, image_wh, prior, config, pose0)
+    res2 = _fit_assignment(dets, assignment, rink, image_wh, prior, config, pose0, prefer_fixed)
     if res2.H is not None and res2.n_inliers >= res.n_inliers and (
         res2.n_inliers > res.n_inliers or res2.reproj_rmse_m <= res.reproj_rmse_m
     ):

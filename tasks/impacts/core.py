@@ -77,6 +77,7 @@ class ImpactConfig:
 
     pre_window_frames: int = 10
     pre_method: str = "fit"
+    pre_order: int = 1
     contact_distance_m: float = 0.9
     boards_distance_m: float = 1.0
     min_closing_mps: float = 0.5
@@ -85,6 +86,9 @@ class ImpactConfig:
     merge_gap_frames: int = 5
     max_match_px: float = 40.0
     occlusion_iou: float = 0.2
+    overlap_distance_m: float = 1.5
+    gap_fill_frames: int = 10
+    overlap_iou: float = 0.2
     contact_radius_m: float = 0.6
     boards_contact_m: float = 0.3
     refine_max_frames: int = 10
@@ -97,6 +101,8 @@ class ImpactConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.pre_window_frames, int) or self.pre_window_frames < 2:
             raise VelocityArgumentError("pre_window_frames", self.pre_window_frames, "an integer ≥ 2")
+        if self.pre_order not in (1, 2):
+            raise VelocityArgumentError("pre_order", self.pre_order, "1, 2")
         if self.pre_method not in ("forward", "fit", "difference"):
             raise VelocityArgumentError("pre_method", self.pre_method, "forward, fit, difference")
         for name in ("contact_distance_m", "boards_distance_m", "max_match_px", "contact_radius_m",
@@ -105,6 +111,10 @@ class ImpactConfig:
                 raise VelocityArgumentError(name, getattr(self, name), "> 0")
         if not self.min_closing_mps >= 0:
             raise VelocityArgumentError("min_closing_mps", self.min_closing_mps, "≥ 0")
+        if not 0 < self.overlap_iou <= 1 or not self.overlap_distance_m > 0:
+            raise VelocityArgumentError(
+                "overlap_iou/overlap_distance_m", (self.overlap_iou, self.overlap_distance_m), "IoU in (0, 1], distance > 0"
+            )
         if not 0 < self.occlusion_iou <= 1:
             raise VelocityArgumentError("occlusion_iou", self.occlusion_iou, "in (0, 1] (1 disables)")
         if self.closing_method not in ("impact_parameter", "positions"):
@@ -144,13 +154,15 @@ def pre_impact_velocity(
     sigma_m: float | None = None,
     track_id: Any = None,
     max_window_frames: int | None = None,
+    order: int = 1,
 ) -> PreImpact:
     """Velocity over ``[contact − window, contact]`` from one track's positions (T,), (T, 2).
 
     ``forward``: causal constant-acceleration Kalman filter over the track's history up to
     contact (no frame after it; the window only bounds how recent the last position must be:
     ≥ max(3, window/2 + 1) positions in the window, else it reaches back like ``fit``);
-    ``fit``: least-squares line (needs ≥ max(3, window/2 + 1) finite positions; where
+    ``fit``: least-squares line (``order=2``: parabola, whose slope at contact follows an
+    acceleration into the hit at the cost of more noise) (needs ≥ max(3, window/2 + 1) finite positions; where
     positions are missing — e.g. the player is hidden behind the opponent at contact — the
     window reaches further back, up to ``max_window_frames``, default 3 × window);
     ``difference`` (published): ``(p[e] − p[s]) / ((e − s) / fps)`` with ``e`` the last
@@ -205,10 +217,10 @@ def pre_impact_velocity(
             f"needs ≥ {need} finite positions, found {len(fs)}"
         )
     t = (fs - contact_frame) / fps
-    A = np.stack([np.ones_like(t), t], axis=1)
+    cols = [np.ones_like(t), t] + ([t**2 / 2] if order == 2 and len(fs) >= need + 1 else [])
+    A = np.stack(cols, axis=1)
     coef, *_ = np.linalg.lstsq(A, ps, rcond=None)
-    tc = t - t.mean()
-    var_b = var / float((tc**2).sum())
+    var_b = var * float(np.linalg.inv(A.T @ A)[1, 1])
     return PreImpact(coef[0], coef[1], var_b * np.eye(2), len(fs))
 
 
@@ -247,19 +259,50 @@ def _runs(frames: npt.NDArray[np.int64], dist: FloatArray, max_gap: int) -> list
     return [(int(frames[a]), int(frames[a + int(np.argmin(dist[a:b]))])) for a, b in itertools.pairwise(edges)]
 
 
+def _fill_short_gaps(v: pd.DataFrame, limit: int) -> pd.DataFrame:
+    """Linearly interpolate each track's x, y, vx, vy over gaps of ≤ ``limit`` frames (a body
+    hidden behind another at the moment of contact leaves such gaps in its track)."""
+    parts = []
+    for tid, g in v.groupby("track_id", sort=False):
+        g = g.set_index("frame").sort_index()
+        full = g.reindex(range(int(g.index.min()), int(g.index.max()) + 1))
+        num = ["x_m", "y_m", "vx_mps", "vy_mps"]
+        filled = full[num].interpolate(limit=limit, limit_area="inside")
+        # only fill gaps that are short as a whole (interpolate's limit fills their first frames)
+        missing = full["x_m"].isna().to_numpy()
+        run_id = np.cumsum(~missing)
+        run_len = pd.Series(missing).groupby(run_id).transform("sum").to_numpy()
+        ok = ~missing | (run_len <= limit)
+        out = filled[ok].copy()
+        out["track_id"] = tid
+        out["team"] = g["team"].iloc[0]
+        parts.append(out.reset_index(names="frame"))
+    return pd.concat(parts, ignore_index=True).dropna(subset=["x_m", "vx_mps"])
+
+
 def player_contact_candidates(
-    velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, chunk_frames: int = 2000
+    velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, chunk_frames: int = 2000,
+    boxes: pd.DataFrame | None = None,
 ) -> list[tuple[int, int, Any, Any]]:
     """(contact frame, first frame, track_a, track_b) of player–player contacts from the
-    smoothed velocity table: a run of frames within ``contact_distance_m`` while closing; the
-    contact is the run's closest frame, the first frame ends the pre-impact window.
+    smoothed velocity table: a run of frames within ``contact_distance_m`` — or within
+    ``overlap_distance_m`` with image boxes overlapping (IoU ≥ ``overlap_iou``; foot points
+    are least reliable exactly when bodies touch) — while closing at ≥ ``min_closing_mps``.
+    The contact is the run's closest frame, the first frame ends the pre-impact window.
 
-    ``meta`` maps track_id → team, role (one row per track).
+    ``meta`` maps track_id → team, role (one row per track); ``boxes`` (frame, track_id, x1,
+    y1, x2, y2) enables the overlap rule.
     """
     v = velocities.merge(meta[["track_id", "team", "role"]], on="track_id", how="left")
     v = v[v["role"].isin(cfg.roles) & np.isfinite(v["vx_mps"]) & np.isfinite(v["x_m"])]
     cols = ["frame", "track_id", "team", "x_m", "y_m", "vx_mps", "vy_mps"]
     v = v[cols]
+    if cfg.gap_fill_frames > 0 and len(v):
+        v = _fill_short_gaps(v, cfg.gap_fill_frames)
+    use_boxes = boxes is not None and all(c in boxes.columns for c in ("x1", "y1", "x2", "y2"))
+    if use_boxes:
+        assert boxes is not None
+        v = v.merge(boxes[["frame", "track_id", "x1", "y1", "x2", "y2"]], on=["frame", "track_id"], how="left")
     hits: list[pd.DataFrame] = []
     if len(v) == 0:
         return []
@@ -277,7 +320,17 @@ def player_contact_candidates(
         with np.errstate(invalid="ignore", divide="ignore"):
             closing = ((pairs["vx_mps_a"].to_numpy() - pairs["vx_mps_b"].to_numpy()) * dx
                        + (pairs["vy_mps_a"].to_numpy() - pairs["vy_mps_b"].to_numpy()) * dy) / d
-        keep = (d <= cfg.contact_distance_m) & (closing >= cfg.min_closing_mps)
+        near = d <= cfg.contact_distance_m
+        if use_boxes:
+            ax1, ay1, ax2, ay2 = (pairs[f"{c}_a"].to_numpy(dtype=float) for c in ("x1", "y1", "x2", "y2"))
+            bx1, by1, bx2, by2 = (pairs[f"{c}_b"].to_numpy(dtype=float) for c in ("x1", "y1", "x2", "y2"))
+            iw = np.clip(np.minimum(ax2, bx2) - np.maximum(ax1, bx1), 0, None)
+            ih = np.clip(np.minimum(ay2, by2) - np.maximum(ay1, by1), 0, None)
+            inter = iw * ih
+            with np.errstate(invalid="ignore", divide="ignore"):
+                iou = inter / ((ax2 - ax1) * (ay2 - ay1) + (bx2 - bx1) * (by2 - by1) - inter)
+            near |= (d <= cfg.overlap_distance_m) & (np.nan_to_num(iou) >= cfg.overlap_iou)
+        keep = near & (closing >= cfg.min_closing_mps)
         hit = pairs.loc[keep, ["frame", "track_id_a", "track_id_b"]].copy()
         hit["dist"] = d[keep]
         hits.append(hit)
@@ -494,7 +547,7 @@ def find_impacts(
             })
     if candidates:
         if cfg.player_candidates:
-            for _, first, a, b in player_contact_candidates(velocities, meta, cfg):
+            for _, first, a, b in player_contact_candidates(velocities, meta, cfg, boxes=tracks):
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": b, "kind": "player-player",
                               "source": "candidate", "refine": True})
         if cfg.boards_candidates:
@@ -514,7 +567,8 @@ def find_impacts(
         try:
             for side, tid in sides:
                 fr, xy, _ = per_track[tid]
-                pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid)
+                pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid,
+                                                order=cfg.pre_order)
         except VelocityError as exc:
             if s["source"] == "candidate":
                 continue  # a contact seen without a usable approach is not measured
@@ -562,6 +616,8 @@ def find_impacts(
                 closing = float(pa.v_mps @ nb)
                 var_c = float(nb @ pa.v_cov @ nb)
             rel = float(np.hypot(*pa.v_mps))
+        if s["source"] == "candidate" and not closing >= cfg.min_closing_mps:
+            continue  # measured over the approach, the pair (or the boards) is not closing
         sd_c = math.sqrt(var_c) if math.isfinite(var_c) else math.nan
         conf = min(1.0, coverage) * (score if math.isfinite(score) else 1.0)
         if s["source"] == "candidate":

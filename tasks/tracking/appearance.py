@@ -35,9 +35,10 @@ def appearance_features(frame_bgr: npt.NDArray[np.uint8], detections: Detections
     A box that falls outside the frame or is under 2×2 px after clipping yields a NaN row (the
     tracker treats it as "no appearance"). ``frame_bgr`` is (H, W, 3) uint8.
     """
-    img = np.asarray(frame_bgr)
-    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-        raise TrackingInputError("frame_bgr", "an (H, W, 3) uint8 BGR image", (img.shape, str(img.dtype)))
+    raw = np.asarray(frame_bgr)
+    if raw.ndim != 3 or raw.shape[2] != 3 or raw.dtype != np.uint8:
+        raise TrackingInputError("frame_bgr", "an (H, W, 3) uint8 BGR image", (raw.shape, str(raw.dtype)))
+    img: npt.NDArray[np.uint8] = raw
     n = len(detections)
     out = np.full((n, FEATURE_DIM), np.nan, dtype=np.float32)
     if n == 0:
@@ -47,7 +48,7 @@ def appearance_features(frame_bgr: npt.NDArray[np.uint8], detections: Detections
         if not np.isfinite([x1, y1, x2, y2]).all():
             continue
         w, h = x2 - x1, y2 - y1
-        parts = []
+        parts: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = []
         for (top, bottom), bins in ((TORSO, (8, 4)), (LEGS, (4, 4))):
             r0 = int(np.clip(round(y1 + top * h), 0, Himg))
             r1 = int(np.clip(round(y1 + bottom * h), 0, Himg))
@@ -56,7 +57,7 @@ def appearance_features(frame_bgr: npt.NDArray[np.uint8], detections: Detections
             if r1 - r0 < 2 or c1 - c0 < 2:
                 parts = []
                 break
-            crop = cv2.cvtColor(np.ascontiguousarray(img[r0:r1, c0:c1]), cv2.COLOR_BGR2HSV)
+            crop = np.asarray(cv2.cvtColor(np.ascontiguousarray(img[r0:r1, c0:c1]), cv2.COLOR_BGR2HSV), dtype=np.uint8)
             parts.append(_hist(crop, *bins))
         if not parts:
             continue

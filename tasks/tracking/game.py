@@ -32,7 +32,7 @@ COLUMNS = ["frame", "track_id", "player_id", "team", "role", "x1", "y1", "x2", "
 
 def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[np.float32] | None] | None,
                H: npt.ArrayLike | None, fps: float, config: TrackerConfig | None = None,
-               stitch: StitchConfig | None | bool = True, roster: str | Path | pd.DataFrame | None = None,
+               stitch: StitchConfig | bool | None = True, roster: str | Path | pd.DataFrame | None = None,
                max_interp_s: float = 0.5) -> pd.DataFrame:
     """Track one game.
 
@@ -110,7 +110,7 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     need = votes.index[(votes["team"] == "unknown") & (votes["role"] != "referee")]
     if len(need) and track_feat:
         have = [t for t in need if t in track_feat]
-        labels = cluster_teams(np.stack([track_feat[t] for t in have])) if have else []
+        labels: npt.NDArray[np.str_] | list[str] = cluster_teams(np.stack([track_feat[t] for t in have])) if have else []
         votes.loc[have, "team"] = labels
         counters["tracks_team_from_colour"] = len(have)
     df["role"] = df["track_id"].map(votes["role"])

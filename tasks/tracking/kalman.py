@@ -111,12 +111,17 @@ def homography_jacobian(H: FloatArray, uv: FloatArray) -> FloatArray:
 
 
 def rink_measurement_cov(H: FloatArray, foot_uv: FloatArray, box_h: FloatArray,
-                         rel_std: float, min_std_px: float) -> FloatArray:
+                         rel_std: float, min_std_px: float,
+                         v_scale: FloatArray | None = None) -> FloatArray:
     """Measurement covariances (N, 2, 2) in m² of foot points seen at ``foot_uv`` (N, 2) px.
 
-    The foot pixel's noise is isotropic with std ``max(rel_std · box_h, min_std_px)``; it is
-    mapped to the ice through the local Jacobian ``J`` of ``H``: ``R = σ² J Jᵀ``.
+    The foot pixel's noise has std ``σ = max(rel_std · box_h, min_std_px)`` across and
+    ``σ · v_scale`` (N,) along the image's vertical (a box whose lower part is hidden behind
+    someone has an unreliable bottom edge); it is mapped to the ice through the local Jacobian
+    ``J`` of ``H``: ``R = J diag(σ², σ² v_scale²) Jᵀ``.
     """
     J = homography_jacobian(H, foot_uv)
-    s = np.maximum(rel_std * box_h, min_std_px) ** 2
-    return s[:, None, None] * np.einsum("nij,nkj->nik", J, J)
+    s2 = np.maximum(rel_std * box_h, min_std_px) ** 2
+    vs2 = np.ones(len(foot_uv)) if v_scale is None else np.square(v_scale)
+    Js = J * np.stack([s2, s2 * vs2], axis=1)[:, None, :]  # J · diag
+    return np.einsum("nij,nkj->nik", Js, J)

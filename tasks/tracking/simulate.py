@@ -164,8 +164,8 @@ def _cameras(seed: int, positions: FloatArray, fps: float, mode: str, width: int
 
 def _visibility(boxes: FloatArray, depth: FloatArray, width: int, height: int) -> FloatArray:
     """(P,) visible share of each box: inside the image and not behind a nearer box."""
-    gu, gv = np.meshgrid(np.linspace(0.05, 0.95, 8), np.linspace(0.05, 0.95, 12))
-    gu, gv = gu.ravel(), gv.ravel()
+    grid_u, grid_v = np.meshgrid(np.linspace(0.05, 0.95, 8), np.linspace(0.05, 0.95, 12))
+    gu, gv = grid_u.ravel(), grid_v.ravel()
     P = len(boxes)
     vis = np.zeros(P)
     for i in range(P):
@@ -232,10 +232,54 @@ def simulate_game(seed: int, n_frames: int = 300, fps: float = 30.0, camera: str
     return SimGame(objects, H, appearance, fps, width, height)
 
 
+def perturb_truth_boxes(xyxy: FloatArray, visibility: FloatArray, roles: npt.ArrayLike, teams: npt.ArrayLike,
+                        noise: DetectionNoise, rng: np.random.Generator, width: int, height: int
+                        ) -> tuple[Detections, npt.NDArray[np.int64]]:
+    """One frame of detector-like boxes from truth boxes (P, 4) with visibility (P,).
+
+    Jitter of the corners, misses (more likely the more a person is hidden; never detected
+    below ``min_visibility``), scores that drop with occlusion, team-class flips, and
+    Poisson false boxes. Returns the detections and, per box, the index of its truth row
+    (−1 for false positives).
+    """
+    boxes, scores, names, src = [], [], [], []
+    roles = np.asarray(roles, dtype=str)
+    teams = np.asarray(teams, dtype=str)
+    for k in range(len(xyxy)):
+        vis = float(visibility[k])
+        if not np.isfinite(xyxy[k]).all() or vis < noise.min_visibility:
+            continue
+        p_miss = noise.miss + (1 - noise.miss) * max(0.0, 0.5 - vis) / 0.5 * 0.8
+        if rng.random() < p_miss:
+            continue
+        h = xyxy[k, 3] - xyxy[k, 1]
+        b = xyxy[k] + rng.normal(0, noise.jitter * h, 4)
+        if b[2] - b[0] < 2 or b[3] - b[1] < 2:
+            continue
+        role, team = str(roles[k]), str(teams[k])
+        if team != "none" and rng.random() < noise.class_flip:
+            team = "dark" if team == "light" else "light"
+        boxes.append(b)
+        scores.append(float(np.clip(rng.uniform(0.65, 0.98) - 0.6 * (1 - vis), 0.05, 1.0)))
+        names.append("referee" if role == "referee" else f"{role}_{team}")
+        src.append(k)
+    for _ in range(rng.poisson(noise.false_positives)):
+        h = rng.uniform(0.05, 0.15) * height
+        u, v = rng.uniform(0, width), rng.uniform(h, height)
+        boxes.append(np.array([u - 0.2 * h, v - h, u + 0.2 * h, v]))
+        scores.append(float(rng.uniform(0.1, 0.65)))
+        names.append(str(rng.choice(["player_light", "player_dark"])))
+        src.append(-1)
+    if not boxes:
+        return Detections.empty(), np.zeros(0, dtype=np.int64)
+    return Detections.from_names(np.array(boxes), np.array(scores), names), np.asarray(src, dtype=np.int64)
+
+
 def detections_from_truth(game: SimGame, noise: DetectionNoise | None = None, seed: int = 0
                           ) -> tuple[list[Detections], list[npt.NDArray[np.int32]], list[npt.NDArray[np.float32]]]:
-    """Detector-like boxes from the truth: jitter, misses (more when occluded), false boxes,
-    occasional team-class flips, scores that drop with occlusion, and appearance features.
+    """Detector-like boxes from the truth (:func:`perturb_truth_boxes`) and simulated
+    appearance features: a detection's histogram is its person's, contaminated by the nearest
+    person in front in proportion to the hidden share.
 
     Returns:
         per frame: ``Detections``; (N,) source object id (−1 for false positives); (N, D)
@@ -244,61 +288,36 @@ def detections_from_truth(game: SimGame, noise: DetectionNoise | None = None, se
     """
     noise = noise or DetectionNoise()
     rng = np.random.default_rng(seed + 15485863)
-    objs = game.objects
-    by_frame = {f: g for f, g in objs.groupby("frame", sort=True)}
+    by_frame = {f: g for f, g in game.objects.groupby("frame", sort=True)}
     dets: list[Detections] = []
     sources: list[npt.NDArray[np.int32]] = []
     feats: list[npt.NDArray[np.float32]] = []
     for f in range(game.n_frames):
         g = by_frame.get(f)
-        boxes, scores, names, src, fv = [], [], [], [], []
-        if g is not None:
-            full_boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(float)
-            depth = g["depth_m"].to_numpy(float)
-            for k, row in enumerate(g.itertuples(index=False)):
-                vis = float(row.visibility)
-                if vis < noise.min_visibility:
-                    continue
-                p_miss = noise.miss + (1 - noise.miss) * max(0.0, 0.5 - vis) / 0.5 * 0.8
-                if rng.random() < p_miss:
-                    continue
-                h = row.y2 - row.y1
-                b = np.array([row.x1, row.y1, row.x2, row.y2]) + rng.normal(0, noise.jitter * h, 4)
-                if b[2] - b[0] < 2 or b[3] - b[1] < 2:
-                    continue
-                role, team = str(row.role), str(row.team)
-                if team != "none" and rng.random() < noise.class_flip:
-                    team = "dark" if team == "light" else "light"
-                name = "referee" if role == "referee" else f"{role}_{team}"
-                s = float(np.clip(rng.uniform(0.65, 0.98) - 0.6 * (1 - vis), 0.05, 1.0))
-                hist = game.appearance[int(row.object_id)]
-                # contamination by the nearest occluder in front
-                iou_front = [(_iou1(full_boxes[k], full_boxes[j]), j) for j in range(len(g)) if depth[j] < depth[k]]
-                if iou_front:
-                    ov, j = max(iou_front)
-                    if ov > 0:
-                        occ = game.appearance[int(g["object_id"].iloc[j])]
-                        hist = (1 - min(1 - vis, 0.9)) * hist + min(1 - vis, 0.9) * occ
-                boxes.append(b)
-                scores.append(s)
-                names.append(name)
-                src.append(int(row.object_id))
-                fv.append(_observe(hist, noise.feature_noise, rng))
-        for _ in range(rng.poisson(noise.false_positives)):
-            h = rng.uniform(30, 110)
-            u, v = rng.uniform(0, game.width), rng.uniform(h, game.height)
-            boxes.append(np.array([u - 0.2 * h, v - h, u + 0.2 * h, v]))
-            scores.append(float(rng.uniform(0.1, 0.65)))
-            names.append(str(rng.choice(["player_light", "player_dark"])))
-            src.append(-1)
-            fv.append(_observe(rng.dirichlet(np.full(FEATURE_DIM, 0.3)), noise.feature_noise, rng))
-        if boxes:
-            dets.append(Detections.from_names(np.array(boxes), np.array(scores), names))
-            feats.append(np.stack(fv).astype(np.float32))
-        else:
-            dets.append(Detections.empty())
-            feats.append(np.zeros((0, FEATURE_DIM), np.float32))
-        sources.append(np.asarray(src, dtype=np.int32))
+        if g is None:
+            g = game.objects.iloc[:0]
+        boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(float)
+        vis = g["visibility"].to_numpy(float)
+        depth = g["depth_m"].to_numpy(float)
+        oid = g["object_id"].to_numpy()
+        d, rows = perturb_truth_boxes(boxes, vis, g["role"].to_numpy(), g["team"].to_numpy(), noise, rng,
+                                      game.width, game.height)
+        fv = []
+        for k in rows:
+            if k < 0:
+                fv.append(_observe(rng.dirichlet(np.full(FEATURE_DIM, 0.3)), noise.feature_noise, rng))
+                continue
+            hist = game.appearance[int(oid[k])]
+            front = [(_iou1(boxes[k], boxes[j]), j) for j in range(len(g)) if depth[j] < depth[k]]
+            if front:
+                ov, j = max(front)
+                if ov > 0:
+                    share = min(1 - vis[k], 0.9)
+                    hist = (1 - share) * hist + share * game.appearance[int(oid[j])]
+            fv.append(_observe(hist, noise.feature_noise, rng))
+        dets.append(d)
+        sources.append(np.where(rows >= 0, oid[np.maximum(rows, 0)] if len(oid) else -1, -1).astype(np.int32))
+        feats.append(np.stack(fv).astype(np.float32) if fv else np.zeros((0, FEATURE_DIM), np.float32))
     return dets, sources, feats
 
 

@@ -69,6 +69,9 @@ class TrackerConfig:
         rink_accel_std: white-noise acceleration of skaters, m/s².
         pixel_accel_std: white-noise acceleration in the pixel filter, box heights per s².
         foot_rel_std / foot_min_std_px: foot-point pixel noise (share of box height, floor).
+        overlap_inflation: the vertical foot-point noise grows by ``1 + overlap_inflation · IoU``
+            with the most-overlapping detection *in front* (lower bottom edge): a hidden lower
+            body moves the box bottom, hence the rink position, by metres.
         team_mismatch_cost: added when a detection's team contradicts the track's settled team.
         feature_overlap_iou: a detection overlapping another one above this IoU does not update
             its track's appearance (its crop shows two people).
@@ -90,6 +93,7 @@ class TrackerConfig:
     pixel_accel_std: float = 6.0
     foot_rel_std: float = 0.05
     foot_min_std_px: float = 1.5
+    overlap_inflation: float = 10.0
     team_mismatch_cost: float = 0.2
     feature_overlap_iou: float = 0.3
 
@@ -102,7 +106,8 @@ class TrackerConfig:
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
                 raise InvalidArgumentError(name, v, "a number in [0, 1]")
         for name in ("motion_weight", "max_cost", "max_lost_s", "gate_chi2", "rink_accel_std",
-                     "pixel_accel_std", "foot_rel_std", "foot_min_std_px", "team_mismatch_cost"):
+                     "pixel_accel_std", "foot_rel_std", "foot_min_std_px", "team_mismatch_cost",
+                     "overlap_inflation"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InvalidArgumentError(name, v, "a finite number ≥ 0")
@@ -215,18 +220,20 @@ class RinkTracker:
         # 2. measurements of this frame
         foot = np.stack([(xyxy[:, 0] + xyxy[:, 2]) / 2, xyxy[:, 3]], axis=1) if len(xyxy) else np.zeros((0, 2))
         box_h = xyxy[:, 3] - xyxy[:, 1]
+        overlapped = self._overlapped(xyxy)
+        v_scale = 1.0 + c.overlap_inflation * self._behind(xyxy)
         use_rink = c.space == "rink" and Hm is not None
         rink_xy = rink_R = None
         if use_rink and Hm is not None and len(xyxy):
             p = np.c_[foot, np.ones(len(foot))] @ Hm.T
             with np.errstate(divide="ignore", invalid="ignore"):
                 rink_xy = p[:, :2] / p[:, 2:3]
-            rink_R = rink_measurement_cov(Hm, foot, box_h, c.foot_rel_std, c.foot_min_std_px)
+            rink_R = rink_measurement_cov(Hm, foot, box_h, c.foot_rel_std, c.foot_min_std_px, v_scale)
             bad = ~np.isfinite(rink_xy).all(axis=1) | ~np.isfinite(rink_R).all(axis=(1, 2))
             if bad.any():  # points on/above the horizon: treat as if no homography for them
                 self.counters["feet_off_the_ice"] += int(bad.sum())
                 rink_xy[bad] = np.nan
-        H_inv = np.linalg.inv(Hm) if use_rink and Hm is not None else None
+        H_inv: FloatArray | None = np.linalg.inv(Hm).astype(np.float64) if use_rink and Hm is not None else None
 
         high = np.flatnonzero(score >= c.high_score)
         low = np.flatnonzero((score >= c.low_score) & (score < c.high_score))
@@ -237,7 +244,7 @@ class RinkTracker:
         tentative = [i for i, t in enumerate(self.tracks) if t.state == TrackState.TENTATIVE]
         pred_boxes = self._predicted_boxes(H_inv)
 
-        ctx = (xyxy, foot, box_h, feats, teams, rink_xy, rink_R, pred_boxes)
+        ctx = (xyxy, foot, box_h, v_scale, feats, teams, rink_xy, rink_R, pred_boxes)
         # stage 1: high-score detections ↔ confirmed + lost tracks
         m1, _, rest_high = self._match(pool, high, ctx, appearance=True, max_cost=c.max_cost)
         for ti, di in m1:
@@ -256,10 +263,9 @@ class RinkTracker:
             matched_tracks.add(ti)
 
         # 4. update matched tracks, age the others
-        overlapped = self._overlapped(xyxy)
-        for di in np.flatnonzero(assign >= 0):
-            t = self.tracks[assign[di]]
-            self._update_track(t, di, xyxy, foot, box_h, feats, roles, teams, rink_xy, rink_R, overlapped)
+        for dk in np.flatnonzero(assign >= 0).tolist():
+            t = self.tracks[assign[dk]]
+            self._update_track(t, dk, xyxy, foot, box_h, v_scale, feats, roles, teams, rink_xy, rink_R, overlapped)
         for i, t in enumerate(self.tracks):
             if i not in matched_tracks:
                 self._mark_missed(t)
@@ -276,11 +282,11 @@ class RinkTracker:
         all_ids = np.full(n_in, -1, dtype=np.int64)
         confirmed_ids = np.full(n_in, -1, dtype=np.int64)
         valid_idx = np.flatnonzero(valid)
-        for di in np.flatnonzero(assign >= 0):
-            t = self.tracks[assign[di]]
-            all_ids[valid_idx[di]] = t.track_id
+        for dk in np.flatnonzero(assign >= 0).tolist():
+            t = self.tracks[assign[dk]]
+            all_ids[valid_idx[dk]] = t.track_id
             if t.state == TrackState.CONFIRMED:
-                confirmed_ids[valid_idx[di]] = t.track_id
+                confirmed_ids[valid_idx[dk]] = t.track_id
         self.tracks = [t for t in self.tracks if t.state != TrackState.REMOVED]
         self.last_assignment = all_ids
         self.last_valid = valid
@@ -353,11 +359,11 @@ class RinkTracker:
         """Gated assignment of tracks (indices into self.tracks) to detections (indices)."""
         if len(track_idx) == 0 or len(det_idx) == 0:
             return [], list(track_idx), np.asarray(det_idx, dtype=np.intp)
-        xyxy, foot, box_h, feats, teams, rink_xy, rink_R, pred_boxes = ctx
+        xyxy, foot, box_h, v_scale, feats, teams, rink_xy, rink_R, pred_boxes = ctx
         c = self.config
         tracks = [self.tracks[i] for i in track_idx]
         iou = iou_matrix(pred_boxes[track_idx], xyxy[det_idx])
-        d2 = self._motion_distance(tracks, det_idx, foot, box_h, rink_xy, rink_R)
+        d2 = self._motion_distance(tracks, det_idx, foot, box_h, v_scale, rink_xy, rink_R)
         gated = ~(d2 <= c.gate_chi2)
         if appearance:
             cost = (1.0 - c.alpha) * (1.0 - iou)
@@ -375,7 +381,8 @@ class RinkTracker:
         return pairs, [track_idx[r] for r in un_t], np.asarray(det_idx, dtype=np.intp)[un_d]
 
     def _motion_distance(self, tracks: list[Track], det_idx: npt.NDArray[np.intp], foot: FloatArray,
-                         box_h: FloatArray, rink_xy: FloatArray | None, rink_R: FloatArray | None) -> FloatArray:
+                         box_h: FloatArray, v_scale: FloatArray, rink_xy: FloatArray | None,
+                         rink_R: FloatArray | None) -> FloatArray:
         """(T, M) squared Mahalanobis distances, in rink metres where possible, else pixels."""
         T, M = len(tracks), len(det_idx)
         d2 = np.full((T, M), np.inf)
@@ -392,7 +399,9 @@ class RinkTracker:
             mean = np.stack([tracks[r].pixel_kf.mean[:2] for r in px_rows])
             P = np.stack([tracks[r].pixel_kf.position_cov[:2, :2] for r in px_rows])
             s2 = np.maximum(c.foot_rel_std * box_h[det_idx], c.foot_min_std_px) ** 2
-            R = s2[:, None, None] * np.eye(2)[None]
+            R = np.zeros((len(det_idx), 2, 2))
+            R[:, 0, 0] = s2
+            R[:, 1, 1] = s2 * np.square(v_scale[det_idx])
             resid = foot[det_idx][None, :, :] - mean[:, None, :]
             d2[px_rows] = _mahalanobis_sq_2d(resid, P[:, None] + R[None])
         # a NaN rink point (off the ice) stays at +inf: never gated in
@@ -409,7 +418,7 @@ class RinkTracker:
         cols = np.flatnonzero(np.isfinite(feats[det_idx]).all(axis=1))
         if rows and len(cols):
             tf = np.stack([tracks[r].feature for r in rows])  # type: ignore[misc]
-            out[np.ix_(rows, cols)] = cosine_distance(tf, feats[det_idx][cols])
+            out[np.ix_(np.asarray(rows, dtype=np.intp), cols)] = cosine_distance(tf, feats[det_idx][cols])
         return out
 
     def _team_mismatch(self, tracks: list[Track], det_teams: npt.NDArray[np.str_]) -> FloatArray:
@@ -423,6 +432,16 @@ class RinkTracker:
         return out
 
     @staticmethod
+    def _behind(xyxy: FloatArray) -> FloatArray:
+        """(N,) the highest IoU of each detection with a detection whose bottom is lower in the
+        image (nearer the camera, so possibly hiding this one's skates)."""
+        if len(xyxy) < 2:
+            return np.zeros(len(xyxy))
+        iou = iou_matrix(xyxy, xyxy)
+        nearer = xyxy[None, :, 3] > xyxy[:, None, 3]
+        return np.where(nearer, iou, 0.0).max(axis=1)
+
+    @staticmethod
     def _overlapped(xyxy: FloatArray) -> FloatArray:
         """(N,) the highest IoU of each detection with any other detection of the frame."""
         if len(xyxy) < 2:
@@ -432,11 +451,15 @@ class RinkTracker:
         return iou.max(axis=1)
 
     # ------------------------------------------------------------------ track life
-    def _pixel_measurement(self, di: int, xyxy: FloatArray, foot: FloatArray, box_h: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def _pixel_measurement(self, di: int, xyxy: FloatArray, foot: FloatArray, box_h: FloatArray,
+                           v_scale: float = 1.0) -> tuple[FloatArray, FloatArray]:
         c = self.config
         z = np.array([foot[di, 0], foot[di, 1], xyxy[di, 2] - xyxy[di, 0], box_h[di]])
         s = max(c.foot_rel_std * box_h[di], c.foot_min_std_px)
-        return z, np.eye(4) * s * s
+        R = np.eye(4) * s * s
+        R[1, 1] *= v_scale * v_scale
+        R[3, 3] *= v_scale * v_scale
+        return z, R
 
     def _new_track(self, di: int, xyxy: FloatArray, foot: FloatArray, box_h: FloatArray,
                    feats: FloatArray | None, roles: npt.NDArray[np.str_], teams: npt.NDArray[np.str_],
@@ -462,11 +485,11 @@ class RinkTracker:
         return kf
 
     def _update_track(self, t: Track, di: int, xyxy: FloatArray, foot: FloatArray, box_h: FloatArray,
-                      feats: FloatArray | None, roles: npt.NDArray[np.str_], teams: npt.NDArray[np.str_],
+                      v_scale: FloatArray, feats: FloatArray | None, roles: npt.NDArray[np.str_], teams: npt.NDArray[np.str_],
                       rink_xy: FloatArray | None, rink_R: FloatArray | None,
                       overlapped: FloatArray) -> None:
         c = self.config
-        z, R = self._pixel_measurement(di, xyxy, foot, box_h)
+        z, R = self._pixel_measurement(di, xyxy, foot, box_h, float(v_scale[di]))
         t.pixel_kf.update(z, R)
         if rink_xy is not None and rink_R is not None and np.isfinite(rink_xy[di]).all():
             if t.rink_kf is None:

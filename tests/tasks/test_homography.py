@@ -322,3 +322,37 @@ def test_metrics_are_one_for_the_truth_and_drop_for_a_shifted_estimate() -> None
     uv = apply_h(cam.rink_to_image(), [[0.0, 0.0], [10.0, 5.0]])
     assert np.allclose(foot_errors_m(shift, uv, [[0.0, 0.0], [10.0, 5.0]]), 1.5)
     assert np.isnan(foot_errors_m(np.full((3, 3), np.nan), uv, [[0, 0], [1, 1]])).all()
+
+
+# --- the camera model -----------------------------------------------------------------------
+
+
+def test_three_landmarks_suffice_when_the_previous_frame_fixes_the_camera_position() -> None:
+    cam = _cam(pan_rad=-0.5, focal_px=3400.0)
+    dets = _dets(cam, names=False, sigma=0.5)
+    three = dets[np.arange(3)]
+    prev = _cam(pan_rad=-0.49, focal_px=3380.0).image_to_rink()
+    res = measure_frame(three, NHL, prev, image_wh=(W, H))
+    assert res.H is not None, res.reason
+    assert res.n_inliers == 3
+    assert res.camera is not None and res.camera.x_m == pytest.approx(cam.x_m, abs=1e-6)
+    assert _err(res.H, cam) < 0.2
+    assert measure_frame(three, NHL, None, image_wh=(W, H)).H is None  # no prior: not enough
+
+
+def test_a_shared_camera_position_is_triangulated_from_frames_looking_different_ways() -> None:
+    from tasks.homography.camera_fit import fit_shared_centre
+
+    rng = np.random.default_rng(1)
+    uvs, xys, poses = [], [], []
+    for pan in (-0.6, -0.2, 0.3, 0.7):
+        cam = _cam(pan_rad=pan, focal_px=3000.0)
+        uv, _, _, xy = visible_landmarks(cam, NHL, 4.0)
+        uvs.append(uv + rng.normal(0, 0.5, uv.shape))
+        xys.append(xy)
+        pose = decompose(cam.image_to_rink(), (W, H))
+        poses.append(type(pose)(pose.x_m + 2.0, pose.y_m - 3.0, pose.z_m + 1.5, pose.pan_rad, pose.tilt_rad, 0.0, pose.focal_px * 1.1))
+    centre, fitted = fit_shared_centre(uvs, xys, poses, (W, H), scale_px=3.0)
+    # started 3.9 m off; zoomed views leave the distance (vs focal length) the least certain
+    assert np.linalg.norm(centre - [0.5, -28.0, 10.0]) < 0.7
+    assert [p.pan_rad for p in fitted] == pytest.approx([-0.6, -0.2, 0.3, 0.7], abs=0.01)

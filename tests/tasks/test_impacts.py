@@ -68,6 +68,17 @@ def test_pre_impact_fit_recovers_a_constant_velocity_and_uses_no_frame_after_con
     assert np.allclose(diff.v_mps, [2.0, -1.0])
 
 
+def test_a_parabola_fit_follows_an_acceleration_into_the_hit() -> None:
+    fr = np.arange(40)
+    t = fr / FPS
+    xy = np.stack([3.0 * t + 2.0 * t**2, np.zeros(40)], axis=1)  # 3 m/s + 4 m/s² acceleration
+    line = pre_impact_velocity(fr, xy, 30, FPS, 10, sigma_m=0.01)
+    parab = pre_impact_velocity(fr, xy, 30, FPS, 10, sigma_m=0.01, order=2)
+    assert parab.v_mps[0] == pytest.approx(3.0 + 4.0 * 1.0, abs=1e-6)
+    assert line.v_mps[0] < parab.v_mps[0] - 0.5  # the line lags by half the window
+    assert parab.v_cov[0, 0] > line.v_cov[0, 0]
+
+
 def test_pre_impact_velocity_names_the_track_when_the_window_is_empty() -> None:
     fr = np.arange(5)
     with pytest.raises(VelocityError, match=r"track 9: pre-impact fit over frames 0–30 needs ≥ 6 finite positions, found 5"):
@@ -220,3 +231,14 @@ def test_a_box_hidden_behind_a_nearer_body_is_left_out_of_the_pre_impact_fit() -
     assert imp.closing_velocity_mps.iloc[0] == pytest.approx(7.0, abs=0.2)
     bad, _ = _run(tracks, upstream_events=ev, candidates=False, occlusion_iou=1.0)
     assert abs(bad.closing_velocity_mps.iloc[0] - 7.0) > 0.5
+
+
+def test_overlapping_boxes_flag_a_contact_whose_foot_points_stay_apart() -> None:
+    # the bodies meet but the (biased) foot points stay 1.2 m apart; the boxes overlap
+    tracks, _, _, _ = _collide((-5, 1), (4.0, 0.0), (5, 1), (-3.0, 0.0), contact_m=1.2)
+    tracks["x1"] -= 10
+    tracks["x2"] += 10
+    imp, _ = _run(tracks)
+    assert (imp.kind == "player-player").sum() == 1
+    off, _ = _run(tracks, overlap_iou=1.0)
+    assert (off.kind == "player-player").sum() == 0

@@ -34,7 +34,7 @@ defaults: {level: U13, rink: nhl, light_colour: "#f0f0f0"}
 games:
   - {game_id: g1, video: vids/a.mp4, date: 2025-11-02, home_team: Hawks, away_team: Owls, fps: 29.97,
      events: ev/g1.csv}
-  - {video: /abs/b.mp4, level: U15, season: other}
+  - {video: /abs/b.mp4, level: U15, season: other, rink: rinks/small.json}
 """
     )
     g1, g2 = load_season_source(tmp_path / "m.yaml")
@@ -42,6 +42,7 @@ games:
     assert (g1.season, g1.level, g1.date, g1.fps, g1.home_team) == ("2025-26", "U13", dt.date(2025, 11, 2), 29.97, "Hawks")
     assert g1.light_colour == "#f0f0f0"
     assert (g2.game_id, g2.season, g2.level, g2.video) == ("b", "other", "U15", Path("/abs/b.mp4"))
+    assert (g1.rink, g2.rink) == ("nhl", str(tmp_path / "rinks/small.json"))
 
 
 def test_a_csv_manifest_reads_one_game_per_line(tmp_path: Path) -> None:

@@ -170,7 +170,7 @@ def test_roster_names_players_and_rejects_a_team_clash(tmp_path) -> None:
     tracks = pd.DataFrame({"player_id": [1, 2, 3], "team": ["dark", "light", "dark"]})
     named = apply_roster(tracks, roster)
     assert named["name"].tolist()[:2] == ["Ada", "Bo"] and pd.isna(named["name"].iloc[2])
-    with pytest.raises(RosterError, match="player_id 1 is team 'dark'.*'light'"):
+    with pytest.raises(RosterError, match=r"player_id 1 is team 'dark'.*'light'"):
         apply_roster(tracks.assign(team=["light", "light", "dark"]), roster)
     (tmp_path / "bad.csv").write_text("player_id,name\n1,Ada\n")
     with pytest.raises(RosterError, match="missing \\['team', 'number'\\]"):

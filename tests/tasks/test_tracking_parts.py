@@ -60,8 +60,8 @@ def test_homography_jacobian_agrees_with_finite_differences() -> None:
     uv = np.array([[640.0, 500.0], [200.0, 300.0]])
     J = homography_jacobian(H, uv)
     eps = 0.5
-    du = (apply_homography(H, uv + [eps, 0]) - apply_homography(H, uv - [eps, 0])) / (2 * eps)
-    dv = (apply_homography(H, uv + [0, eps]) - apply_homography(H, uv - [0, eps])) / (2 * eps)
+    du = (apply_homography(H, uv + np.array([eps, 0.0])) - apply_homography(H, uv - np.array([eps, 0.0]))) / (2 * eps)
+    dv = (apply_homography(H, uv + np.array([0.0, eps])) - apply_homography(H, uv - np.array([0.0, eps]))) / (2 * eps)
     assert np.allclose(J[:, :, 0], du, rtol=1e-3)
     assert np.allclose(J[:, :, 1], dv, rtol=1e-3)
     # a far (higher in the image) point covers more metres per pixel than a near one

@@ -138,11 +138,11 @@ def test_features_misaligned_with_detections_raise_naming_the_shapes() -> None:
 
 
 def test_invalid_configs_and_presets_name_the_value_and_the_choices() -> None:
-    with pytest.raises(InvalidArgumentError, match="alpha=1.5"):
+    with pytest.raises(InvalidArgumentError, match=r"alpha=1\.5"):
         TrackerConfig(alpha=1.5)
-    with pytest.raises(InvalidArgumentError, match="space='world'.*rink, pixel"):
+    with pytest.raises(InvalidArgumentError, match=r"space=.world.*rink, pixel"):
         TrackerConfig(space="world")
-    with pytest.raises(InvalidArgumentError, match="nope.*ours"):
+    with pytest.raises(InvalidArgumentError, match=r"nope.*ours"):
         get_config("nope")
     with pytest.raises(TrackingInputError, match="fps"):
         RinkTracker(0.0)

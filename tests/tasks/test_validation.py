@@ -148,3 +148,31 @@ def test_cli_validate_writes_summary_and_plots(tmp_path: Path, capsys: pytest.Ca
     assert (out / "bland_altman_fixed.png").stat().st_size > 1000
     assert "fixed: n=4 MAE=0.150 m/s" in capsys.readouterr().out
     assert main(["validate", str(tmp_path / "missing.csv"), "--out", str(out)]) == 2
+
+
+def test_cli_validate_takes_kinovea_exports_as_the_reference(tmp_path: Path) -> None:
+    (tmp_path / "k1.csv").write_text("Time (ms),X (m),Y (m)\n0,0,0\n500,2.5,0\n1000,5.0,0\n")
+    pairs = pd.DataFrame({"camera": ["fixed", "fixed"], "region": ["A", "B"], "movement": ["lateral"] * 2,
+                          "reference_file": ["k1.csv", ""], "t_start_s": [0.0, None], "t_end_s": [1.0, None],
+                          "reference_mps": [None, 4.0], "estimate_mps": [5.2, 4.1]})
+    pairs.to_csv(tmp_path / "pairs.csv", index=False)
+    assert main(["validate", str(tmp_path / "pairs.csv"), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    resolved = pd.read_csv(tmp_path / "o" / "pairs_resolved.csv")
+    assert resolved.reference_mps.tolist() == pytest.approx([5.0, 4.0])
+
+
+@pytest.mark.slow
+def test_cli_sensitivity_runs_on_a_rendered_study3_clip(tmp_path: Path) -> None:
+    from tasks.synth.clip import write_clip
+    from tasks.synth.config import ClipConfig
+
+    cfg = ClipConfig(scenario="study3", camera="fixed", region="C", movement="lateral", seed=3,
+                     n_frames=40, width=320, height=180)
+    write_clip(cfg, tmp_path / "clips", video=False)
+    out = tmp_path / "sens"
+    assert main(["sensitivity", str(tmp_path / "clips"), "--out", str(out), "--windows", "5,10",
+                 "--quiet"]) == 0
+    table = pd.read_csv(out / "sensitivity.csv")
+    assert set(table.window_frames) == {5, 10} and set(table.region) == {"C"}
+    assert (out / "sensitivity_endpoint.png").exists()
+    assert main(["sensitivity", str(tmp_path / "nothing"), "--out", str(out)]) == 2
