@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import sys
 import time
 from pathlib import Path
@@ -107,20 +108,39 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="threads for the accuracy pass")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--frames-cache", type=Path, default=None, help="pickle of the rendered held-out frames (reused)")
+    ap.add_argument("--render-only", action="store_true", help="only render (and cache) the held-out frames")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(args.threads)
     # mAP is computed over all boxes above 0.05 (COCO practice); landmarks at the default 0.3
-    det = RinkNetDetector(args.model_dir, num_threads=args.threads, decode=DecodeConfig(person_threshold=0.05))
-    report: dict[str, Any] = {"by_mode": {}}
+    det = None if args.render_only else RinkNetDetector(
+        args.model_dir, num_threads=args.threads, decode=DecodeConfig(person_threshold=0.05)
+    )
+    report: dict[str, Any] = {"by_mode": {}, "args": {k: str(v) for k, v in vars(args).items()}}
     all_frames: list[tuple[np.ndarray, Any]] = []
+    rendered: dict[str, list[tuple[np.ndarray, Any]]] = {}
+    key = f"{args.clips_per_mode}x{args.frames_per_clip}"
+    if args.frames_cache and args.frames_cache.is_file():
+        with open(args.frames_cache, "rb") as fh:
+            stored = pickle.load(fh)
+        rendered = stored["frames"] if stored.get("key") == key else {}
     for mode in MODES:
         t = time.perf_counter()
-        frames = render_eval(mode, args.clips_per_mode, args.frames_per_clip)
+        if mode not in rendered:
+            rendered[mode] = render_eval(mode, args.clips_per_mode, args.frames_per_clip)
+        frames = rendered[mode]
         all_frames += frames
-        report["by_mode"][mode] = accuracy(det, frames)
+        if det is not None:
+            report["by_mode"][mode] = accuracy(det, frames)
         print(f"{mode}: {len(frames)} frames in {time.perf_counter() - t:.0f}s", file=sys.stderr)
+    if args.frames_cache:
+        args.frames_cache.parent.mkdir(parents=True, exist_ok=True)
+        with open(args.frames_cache, "wb") as fh:
+            pickle.dump({"key": key, "frames": rendered}, fh)
+    if det is None:
+        return
     report["all"] = accuracy(det, all_frames)
     if not args.skip_speed:
         report["speed_fps_1280x720"] = speed(args.model_dir, [f for f, _ in all_frames[:16]], args.speed_frames)

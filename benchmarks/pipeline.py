@@ -181,7 +181,7 @@ def flow_game(video: Path, detector: str, chunk_s: float, workers: int) -> dict[
         shutil.rmtree(wh, ignore_errors=True)
 
 
-def season_scaling(folder: Path, detector: str, chunk_s: float) -> dict[str, Any]:
+def season_scaling(folder: Path, detector: str, chunk_s: float, only: set[str] | None = None) -> dict[str, Any]:
     import yaml
 
     from flows.season import ingest_season
@@ -192,6 +192,8 @@ def season_scaling(folder: Path, detector: str, chunk_s: float) -> dict[str, Any
         ("dask_processes_2", {"workers": 2, "dask_local_workers": 2}),
     ]
     for label, kw in runs:
+        if only and label not in only:
+            continue
         wh = Path(tempfile.mkdtemp(prefix=f"bench-season-{label}-"))
         try:
             cfg_path = wh / "config.yaml"
@@ -203,8 +205,10 @@ def season_scaling(folder: Path, detector: str, chunk_s: float) -> dict[str, Any
         finally:
             shutil.rmtree(wh, ignore_errors=True)
         print(f"season {label}: {out[label]['wall_s']:.1f} s", file=sys.stderr)
-    out["speedup_threads_1_to_2"] = out["threads_1"]["wall_s"] / out["threads_2"]["wall_s"]
-    out["speedup_threads_1_to_dask_2"] = out["threads_1"]["wall_s"] / out["dask_processes_2"]["wall_s"]
+    if "threads_1" in out and "threads_2" in out:
+        out["speedup_threads_1_to_2"] = out["threads_1"]["wall_s"] / out["threads_2"]["wall_s"]
+    if "threads_1" in out and "dask_processes_2" in out:
+        out["speedup_threads_1_to_dask_2"] = out["threads_1"]["wall_s"] / out["dask_processes_2"]["wall_s"]
     return out
 
 
@@ -217,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="chunk threads for the Prefect game run")
     ap.add_argument("--season-games", type=int, default=4)
     ap.add_argument("--season-seconds", type=float, default=10.0)
+    ap.add_argument("--runners", default="threads_1,threads_2,dask_processes_2",
+                    help="season runs: threads_1, threads_2, dask_processes_2")
     ap.add_argument("--skip", default="", help="comma list of parts to skip: stages,flow,season")
     ap.add_argument("--quick", action="store_true", help="10-s game, 640x360, 2 season games of 5 s")
     ap.add_argument("--out", type=Path, default=ROOT / "data" / "bench" / "pipeline")
@@ -242,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
         season_dir = args.out / f"season_{args.season_games}x{args.season_seconds:g}s_{size[0]}x{size[1]}"
         for g in range(args.season_games):
             _render(season_dir, args.season_seconds, size, seed=200 + g)
-        result["season"] = season_scaling(season_dir, args.detector, min(args.chunk_s, args.season_seconds / 2))
+        result["season"] = season_scaling(season_dir, args.detector, min(args.chunk_s, args.season_seconds / 2),
+                                          {r.strip() for r in args.runners.split(",") if r.strip()})
     result["peak_rss_mb"] = _peak_rss_mb()
     result["load_avg_end"] = os.getloadavg()
     text = json.dumps(result, indent=1)

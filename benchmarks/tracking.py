@@ -101,10 +101,10 @@ def clip_inputs_simulated(seed: int, frames: int, camera: str, noise: str, per_t
     return g.objects, dets, feats, g.H, g.fps
 
 
-def clip_inputs_oracle(seed: int, frames: int, camera: str, noise: str, width: int = 960, height: int = 540
-                       ) -> tuple[pd.DataFrame, list[Detections], list[np.ndarray], np.ndarray, float]:
-    """Render an oracle ``game`` clip in memory (tasks.synth), perturb its truth boxes, and
-    compute appearance features from the rendered pixels."""
+def clip_inputs_oracle(seed: int, frames: int, camera: str, noise: str, width: int = 960, height: int = 540,
+                       detector: Any = None) -> tuple[pd.DataFrame, list[Detections], list[np.ndarray], np.ndarray, float]:
+    """Render an oracle ``game`` clip in memory (tasks.synth), perturb its truth boxes (or run
+    ``detector`` on the pixels), and compute appearance features from the rendered pixels."""
     from tasks.synth.clip import render_frames
     from tasks.synth.config import ClipConfig
     from tasks.tracking import appearance_features
@@ -118,8 +118,11 @@ def clip_inputs_oracle(seed: int, frames: int, camera: str, noise: str, width: i
         for k in keep:
             rows.append((tr.frame, int(tr.object_id[k]), *tr.xyxy[k].astype(float), float(tr.visibility[k]),
                          str(tr.role[k]), str(tr.team[k])))
-        d, _ = perturb_truth_boxes(tr.xyxy[keep].astype(float), tr.visibility[keep], tr.role[keep], tr.team[keep],
-                                   NOISE[noise], rng, width, height)
+        if detector is not None:
+            d = detector.detect([img])[0]
+        else:
+            d, _ = perturb_truth_boxes(tr.xyxy[keep].astype(float), tr.visibility[keep], tr.role[keep],
+                                       tr.team[keep], NOISE[noise], rng, width, height)
         dets.append(d)
         feats.append(appearance_features(img, d))
         Hs.append(tr.H_image_to_rink)
@@ -166,7 +169,10 @@ def summarise(per_clip: list[dict[str, dict[str, float]]]) -> pd.DataFrame:
 
 
 def speed(frames: int, per_team: int, repeats: int = 3) -> pd.DataFrame:
-    """Tracker-alone frames/s on one core (features and H precomputed), side by side."""
+    """Tracker-alone frames/s on one core (features and H precomputed), side by side.
+
+    CPU time of this process is the figure for "one core" (the benchmark machine is shared, so
+    wall time varies with other users' load); wall time is shown beside it."""
     try:
         import cv2
 
@@ -186,17 +192,20 @@ def speed(frames: int, per_team: int, repeats: int = 3) -> pd.DataFrame:
             entries[lib] = (lambda lib=lib: run_library(_library_tracker(lib, g.fps), dets))
     rows = []
     for name, fn in entries.items():
-        best = min(_timed(fn) for _ in range(repeats))
-        rows.append({"tracker": name, "frames/s": frames / best, "boxes/frame": people})
+        wall, cpu = zip(*(_timed(fn) for _ in range(repeats)), strict=True)
+        rows.append({"tracker": name, "frames/s (CPU time)": frames / min(cpu),
+                     "frames/s (wall)": frames / min(wall), "boxes/frame": people})
     out = pd.DataFrame(rows)
-    out["ratio to ours_online"] = out["frames/s"] / float(out.loc[out["tracker"] == "ours_online", "frames/s"].iloc[0])
+    ref = float(out.loc[out["tracker"] == "ours_online", "frames/s (CPU time)"].iloc[0])
+    out["CPU ratio to ours_online"] = out["frames/s (CPU time)"] / ref
     return out
 
 
-def _timed(fn: Callable[[], Any]) -> float:
-    t = time.perf_counter()
+def _timed(fn: Callable[[], Any]) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of this process) of one call."""
+    t, c = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.process_time() - c
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -209,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trackers", default="sort,bytetrack,strongsort_app,iou_pixel,ours_online,ours")
     ap.add_argument("--oracle", action="store_true",
                     help="render tasks.synth game clips (960x540) and use pixel appearance features")
+    ap.add_argument("--detector", help="with --oracle: a person detector backend (e.g. default) "
+                    "instead of perturbed truth boxes")
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument("--json", type=Path, help="write all per-clip metrics here")
@@ -216,6 +227,12 @@ def main(argv: list[str] | None = None) -> int:
     pd.set_option("display.width", 200)
     report: dict[str, Any] = {}
     which = args.trackers.split(",")
+    detector = None
+    if args.detector:
+        from tasks.detection import get_detector
+
+        detector = get_detector(args.detector)
+        args.noise = "detector"
     if not args.speed_only:
         groups: dict[str, list[dict[str, dict[str, float]]]] = {}
         for noise in args.noise.split(","):
@@ -223,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
                 key = f"{'oracle' if args.oracle else 'constructed'} {camera}/{noise}"
                 for seed in _seeds(args.seeds):
                     if args.oracle:
-                        inputs = clip_inputs_oracle(seed, args.frames, camera, noise)
+                        inputs = clip_inputs_oracle(seed, args.frames, camera, noise, detector=detector)
                     else:
                         inputs = clip_inputs_simulated(seed, args.frames, camera, noise, args.per_team)
                     groups.setdefault(key, []).append(evaluate_clip(*inputs, which))
@@ -234,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
             print(table.to_markdown(index=False, floatfmt=".3f") if _has_tabulate() else table.to_string(index=False))
             report[key] = per_clip
     if not args.no_speed:
-        sp = speed(args.frames, per_team=7)
+        sp = speed(args.frames, per_team=8)
         print("\n### speed, tracker alone, one thread\n")
         print(sp.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else sp.to_string(index=False))
         report["speed"] = sp.to_dict(orient="records")

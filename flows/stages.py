@@ -271,7 +271,7 @@ def analyze_chunk(
                 det["xyxy"].append(d.xyxy)
                 det["score"].append(d.score)
                 det["cid"].append(d.class_id)
-                if features_fn is not None:
+                if features_fn is not None and len(d):
                     det["feat"].append(np.asarray(features_fn(img, d), dtype=np.float32).reshape(len(d), -1))
         tick("features")
         if lms is not None:

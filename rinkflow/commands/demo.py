@@ -107,6 +107,25 @@ def render_season(out: Path, games: int, seconds: float, size: tuple[int, int], 
     return manifest
 
 
+def _truth_impacts(manifest: Path) -> str:
+    """The oracle's scripted collisions (the truth the estimates above can be checked against)."""
+    import pandas as pd
+    import yaml
+
+    from tasks.synth.truth import load_truth
+
+    doc = yaml.safe_load(manifest.read_text())
+    parts = []
+    for g in doc["games"]:
+        imp = load_truth((manifest.parent / g["video"]).with_suffix(".truth")).impacts
+        if len(imp):
+            parts.append(imp.assign(game_id=g["game_id"])[["game_id", "frame", "t_s", "kind", "closing_velocity_mps"]])
+    if not parts:
+        return "(no scripted collisions)"
+    df = pd.concat(parts).sort_values("closing_velocity_mps", ascending=False).head(8)
+    return df.to_string(index=False, float_format=lambda v: f"{v:.2f}")
+
+
 def _show(warehouse: Path) -> None:
     from tasks.warehouse import run_query
 
@@ -159,5 +178,7 @@ def register(app: typer.Typer) -> None:
         print_report(report)
         sys.stdout.write("\n")
         _show(warehouse)
+        sys.stdout.write("\noracle truth: scripted collisions (highest closing velocity):\n")
+        sys.stdout.write(_truth_impacts(manifest) + "\n")
         if not quiet:
             typer.echo(f"demo finished in {time.perf_counter() - t0:.0f} s; warehouse: {warehouse}/rinkflow.duckdb", err=True)

@@ -239,6 +239,9 @@ class RinkNetDetector:
         batch_size: frames per forward pass.
         decode: thresholds (see :class:`DecodeConfig`).
         net: an in-memory torch RinkNet (used during training; skips the files).
+        scales: input scales run per frame; ``(1.0, 0.5)`` adds a half-size pass that finds
+            the large players of zoomed-in views (+25 % compute; see docs/benchmarks/detection.md).
+        scale_switch_px: box height (network-input px) from which the reduced pass is trusted.
     """
 
     def __init__(
@@ -249,9 +252,15 @@ class RinkNetDetector:
         batch_size: int = 4,
         decode: DecodeConfig | None = None,
         net: Any = None,
+        scales: Sequence[float] = (1.0,),
+        scale_switch_px: float = 64.0,
     ) -> None:
         if backend not in BACKENDS:
             raise InvalidArgumentError("backend", backend, ", ".join(BACKENDS))
+        self.scales = tuple(float(s) for s in scales)
+        if not self.scales or self.scales[0] != 1.0 or any(not 0 < s < 1 for s in self.scales[1:]):
+            raise InvalidArgumentError("scales", scales, "1.0 first, then factors in (0, 1), e.g. (1.0, 0.5)")
+        self.scale_switch_px = float(scale_switch_px)
         if batch_size < 1:
             raise InvalidArgumentError("batch_size", batch_size, "an integer >= 1")
         self.decode = decode or DecodeConfig()
@@ -266,9 +275,11 @@ class RinkNetDetector:
             self.runner, manifest = _load_runner(d, backend, num_threads)
             self.input_wh = (int(manifest["config"]["input_w"]), int(manifest["config"]["input_h"]))
 
-    def preprocess(self, frames: Sequence[Frame]) -> tuple[npt.NDArray[np.uint8], list[tuple[float, float]]]:
+    def preprocess(
+        self, frames: Sequence[Frame], input_wh: tuple[int, int] | None = None
+    ) -> tuple[npt.NDArray[np.uint8], list[tuple[float, float]]]:
         """Resize to the network input: → (B, h_in, w_in, 3) uint8 and per-frame (sx, sy)."""
-        W, H = self.input_wh
+        W, H = input_wh or self.input_wh
         out = np.empty((len(frames), H, W, 3), np.uint8)
         scales = []
         for i, f in enumerate(frames):
@@ -298,12 +309,28 @@ class RinkNetDetector:
     def _run(self, frames: list[Frame]) -> tuple[list[Detections], list[LandmarkDetections]]:
         persons: list[Detections] = []
         lms: list[LandmarkDetections] = []
+        W, H = self.input_wh
         for b0 in range(0, len(frames), self.batch_size):
-            batch, scales = self.preprocess(frames[b0 : b0 + self.batch_size])
-            ph, pr, lh, lr = self.runner(batch)
-            for j, (sx, sy) in enumerate(scales):
-                persons.append(decode_persons(ph[j], pr[j], sx, sy, self.decode))
-                lms.append(decode_landmarks(lh[j], lr[j], sx, sy, self.decode))
+            chunk = frames[b0 : b0 + self.batch_size]
+            per_scale = []
+            for scale in self.scales:
+                wh = (W, H) if scale == 1.0 else (max(32, round(W * scale / 32) * 32), max(32, round(H * scale / 32) * 32))
+                batch, factors = self.preprocess(chunk, wh)
+                ph, pr, lh, lr = self.runner(batch)
+                per_scale.append(
+                    [
+                        (decode_persons(ph[j], pr[j], sx, sy, self.decode), decode_landmarks(lh[j], lr[j], sx, sy, self.decode), sy)
+                        for j, (sx, sy) in enumerate(factors)
+                    ]
+                )
+            for j in range(len(chunk)):
+                if len(self.scales) == 1:
+                    persons.append(per_scale[0][j][0])
+                    lms.append(per_scale[0][j][1])
+                else:
+                    p, lm = _merge_scales([ps[j] for ps in per_scale], self.scale_switch_px, self.decode)
+                    persons.append(p)
+                    lms.append(lm)
         return persons, lms
 
     def detect(self, frames: Sequence[Frame]) -> list[Detections]:
@@ -311,6 +338,43 @@ class RinkNetDetector:
 
     def detect_landmarks(self, frames: Sequence[Frame]) -> list[LandmarkDetections]:
         return self.detect_all(frames)[1]
+
+
+def _merge_scales(
+    results: list[tuple[Detections, LandmarkDetections, float]], switch_px: float, cfg: DecodeConfig
+) -> tuple[Detections, LandmarkDetections]:
+    """Merge per-scale results of one frame (first = full network input, then smaller ones).
+
+    Boxes: each scale is trusted in its own size range (as SNIP): the full-size pass for boxes
+    shorter than ``switch_px`` network-input pixels, a reduced pass for boxes at least that
+    tall *in its own input*; then NMS + cross-class de-duplication. Landmarks: the union, a
+    point dropped when a higher-scored one of the same group lies within 4 px (input pixels
+    of the full pass).
+    """
+    boxes, lms = [], []
+    sy_full = results[0][2]
+    for i, (d, lm, sy) in enumerate(results):
+        h_in = (d.xyxy[:, 3] - d.xyxy[:, 1]) * sy
+        keep = h_in < switch_px if i == 0 else h_in >= switch_px
+        if 0 < i < len(results) - 1:
+            keep &= h_in < 2 * switch_px  # a middle scale covers one octave
+        boxes.append(d[np.flatnonzero(keep)])
+        lms.append(lm)
+    xyxy = np.concatenate([b.xyxy for b in boxes])
+    score = np.concatenate([b.score for b in boxes])
+    cid = np.concatenate([b.class_id for b in boxes])
+    merged = postprocess(Detections(xyxy, score, cid, PERSON_CLASSES), cfg.post)
+    uv = np.concatenate([m.uv for m in lms])
+    sc = np.concatenate([m.score for m in lms])
+    gr = np.concatenate([m.group for m in lms]) if len(uv) else np.zeros(0, dtype=str)
+    order = np.argsort(-sc, kind="stable")
+    radius = 4.0 / sy_full
+    kept: list[int] = []
+    for i in order:
+        if all(gr[k] != gr[i] or np.hypot(*(uv[k] - uv[i])) > radius for k in kept):
+            kept.append(int(i))
+    idx = np.asarray(kept, dtype=np.int64)
+    return merged, LandmarkDetections(uv[idx], sc[idx], gr[idx])
 
 
 class RinkNetLandmarkDetector:

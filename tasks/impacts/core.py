@@ -40,6 +40,7 @@ from tasks.velocity.bands import bands_of
 from tasks.velocity.core import estimate_noise_m
 from tasks.velocity.errors import VelocityArgumentError
 from tasks.velocity.kalman import rts_smooth
+from tasks.velocity.positions import project_points
 
 FloatArray = npt.NDArray[np.float64]
 _Z95 = 1.959963984540054
@@ -69,6 +70,14 @@ class ImpactConfig:
     ``closing_method``: ``impact_parameter`` (default; robust to foot-point errors of the
     order of the body size, see :func:`_closing_by_impact_parameter`) or ``positions`` (the
     literal line of centres through the two measured positions at contact).
+    ``pre_end_offset_frames``: the pre-impact window of an upstream event ends this many
+    frames before its contact frame (the velocity is not carried forward).
+    ``head_anchor``: with homographies given to :func:`find_impacts`, the pre-impact positions
+    of boards impacts (``boards``, default), of all impacts (``all``) or of none (``off``) come
+    from :func:`head_anchored_positions` (``head_mode``, box-height threshold
+    ``head_shrink_tol``) — near the boards the skates are hidden and the box bottom stops at the
+    boards' edge (boards MAE 2.85 → 0.68 m/s on the tuning clips); for player–player contacts
+    it did not help (docs/benchmarks/velocity.md).
     ``position_bias_m``: systematic foot-point error per player near contact (default 0.4 m,
     the scale measured on the oracle's boxes; 0 trusts the positions fully).
     Defaults of the candidate thresholds were chosen on oracle game clips
@@ -87,7 +96,6 @@ class ImpactConfig:
     max_match_px: float = 40.0
     occlusion_iou: float = 0.2
     overlap_distance_m: float = 1.5
-    gap_fill_frames: int = 10
     overlap_iou: float = 0.2
     contact_radius_m: float = 0.6
     boards_contact_m: float = 0.3
@@ -97,6 +105,10 @@ class ImpactConfig:
     on_unmatched: str = "raise"
     player_candidates: bool = True
     boards_candidates: bool = True
+    pre_end_offset_frames: int = 0
+    head_anchor: str = "boards"
+    head_mode: str = "average"
+    head_shrink_tol: float = 0.2
 
     def __post_init__(self) -> None:
         if not isinstance(self.pre_window_frames, int) or self.pre_window_frames < 2:
@@ -123,6 +135,14 @@ class ImpactConfig:
             raise VelocityArgumentError("position_bias_m", self.position_bias_m, "≥ 0")
         if self.on_unmatched not in ("raise", "drop"):
             raise VelocityArgumentError("on_unmatched", self.on_unmatched, "raise, drop")
+        if not isinstance(self.pre_end_offset_frames, int) or self.pre_end_offset_frames < 0:
+            raise VelocityArgumentError("pre_end_offset_frames", self.pre_end_offset_frames, "an integer ≥ 0")
+        if self.head_anchor not in ("boards", "all", "off"):
+            raise VelocityArgumentError("head_anchor", self.head_anchor, "boards, all, off")
+        if self.head_mode not in ("average", "hidden_only"):
+            raise VelocityArgumentError("head_mode", self.head_mode, "average, hidden_only")
+        if not 0 < self.head_shrink_tol < 1:
+            raise VelocityArgumentError("head_shrink_tol", self.head_shrink_tol, "in (0, 1)")
         if self.merge_gap_frames < 0:
             raise VelocityArgumentError("merge_gap_frames", self.merge_gap_frames, "≥ 0")
 
@@ -259,27 +279,6 @@ def _runs(frames: npt.NDArray[np.int64], dist: FloatArray, max_gap: int) -> list
     return [(int(frames[a]), int(frames[a + int(np.argmin(dist[a:b]))])) for a, b in itertools.pairwise(edges)]
 
 
-def _fill_short_gaps(v: pd.DataFrame, limit: int) -> pd.DataFrame:
-    """Linearly interpolate each track's x, y, vx, vy over gaps of ≤ ``limit`` frames (a body
-    hidden behind another at the moment of contact leaves such gaps in its track)."""
-    parts = []
-    for tid, g in v.groupby("track_id", sort=False):
-        g = g.set_index("frame").sort_index()
-        full = g.reindex(range(int(g.index.min()), int(g.index.max()) + 1))
-        num = ["x_m", "y_m", "vx_mps", "vy_mps"]
-        filled = full[num].interpolate(limit=limit, limit_area="inside")
-        # only fill gaps that are short as a whole (interpolate's limit fills their first frames)
-        missing = full["x_m"].isna().to_numpy()
-        run_id = np.cumsum(~missing)
-        run_len = pd.Series(missing).groupby(run_id).transform("sum").to_numpy()
-        ok = ~missing | (run_len <= limit)
-        out = filled[ok].copy()
-        out["track_id"] = tid
-        out["team"] = g["team"].iloc[0]
-        parts.append(out.reset_index(names="frame"))
-    return pd.concat(parts, ignore_index=True).dropna(subset=["x_m", "vx_mps"])
-
-
 def player_contact_candidates(
     velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, chunk_frames: int = 2000,
     boxes: pd.DataFrame | None = None,
@@ -297,8 +296,6 @@ def player_contact_candidates(
     v = v[v["role"].isin(cfg.roles) & np.isfinite(v["vx_mps"]) & np.isfinite(v["x_m"])]
     cols = ["frame", "track_id", "team", "x_m", "y_m", "vx_mps", "vy_mps"]
     v = v[cols]
-    if cfg.gap_fill_frames > 0 and len(v):
-        v = _fill_short_gaps(v, cfg.gap_fill_frames)
     use_boxes = boxes is not None and all(c in boxes.columns for c in ("x1", "y1", "x2", "y2"))
     if use_boxes:
         assert boxes is not None
@@ -449,6 +446,68 @@ def _occluded_rows(tracks: pd.DataFrame, iou_thr: float) -> npt.NDArray[np.bool_
     return out
 
 
+def head_anchored_positions(
+    tracks: pd.DataFrame, H: npt.ArrayLike, ref_frames: int = 15, shrink_tol: float = 0.1,
+    mode: str = "average",
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Rink positions from the box top plus the track's recent box height, per tracks row.
+
+    Near the boards (skates behind them) or behind another body the box bottom is not the
+    skates but the occluder's edge, while the top (the head) is still seen. Per track in frame
+    order, ``h_ref`` is the median box height over the last ``ref_frames`` rows whose bottom was
+    judged visible; a row whose height is below ``(1 − shrink_tol) · h_ref`` has a hidden
+    bottom and its foot row is ``y1 + h_ref``. With ``mode='average'`` visible rows use the mean
+    of ``y2`` and ``y1 + h_ref`` (two independent edge measurements: less jitter), with
+    ``mode='hidden_only'`` they keep ``y2``.
+
+    Args:
+        tracks: rows with frame, track_id, x1, y1, x2, y2 (any order).
+        H: (F, 3, 3) image→rink homographies indexed by frame (NaN where missing), or one
+            (3, 3) for a fixed camera.
+
+    Returns:
+        ((N, 2) positions in rink metres in the rows' order, NaN where H is missing;
+        (N,) whether the row's box bottom was judged hidden).
+    """
+    if mode not in ("average", "hidden_only"):
+        raise VelocityArgumentError("mode", mode, "average, hidden_only")
+    if not 0 < shrink_tol < 1 or ref_frames < 1:
+        raise VelocityArgumentError("shrink_tol/ref_frames", (shrink_tol, ref_frames), "shrink_tol in (0, 1), ref_frames ≥ 1")
+    Hs = np.asarray(H, dtype=float)
+    n = len(tracks)
+    b = tracks[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
+    fr = tracks["frame"].to_numpy(dtype=np.int64)
+    if Hs.shape == (3, 3):
+        Hs = np.broadcast_to(Hs, (int(fr.max(initial=0)) + 1, 3, 3))
+    if Hs.ndim != 3 or Hs.shape[1:] != (3, 3):
+        raise VelocityArgumentError("H", Hs.shape, "(F, 3, 3) or (3, 3)")
+    foot_v = b[:, 3].copy()
+    hidden = np.zeros(n, dtype=bool)
+    for idx in tracks.groupby("track_id", sort=False).indices.values():
+        idx = idx[np.argsort(fr[idx], kind="stable")]
+        h = b[idx, 3] - b[idx, 1]
+        recent: list[float] = []
+        for k, i in enumerate(idx):
+            if not np.isfinite(h[k]):
+                continue
+            if not recent:
+                recent.append(float(h[k]))
+                continue
+            h_ref = float(np.median(recent[-ref_frames:]))
+            if h[k] < (1.0 - shrink_tol) * h_ref:
+                hidden[i] = True
+                foot_v[i] = b[i, 1] + h_ref
+            else:
+                if mode == "average":
+                    foot_v[i] = 0.5 * (b[i, 3] + b[i, 1] + h_ref)
+                recent.append(float(h[k]))
+    uv = np.stack([(b[:, 0] + b[:, 2]) / 2.0, foot_v], axis=1)
+    out = np.full((n, 2), np.nan)
+    ok = (fr >= 0) & (fr < len(Hs)) & np.isfinite(uv).all(axis=1)
+    out[ok] = project_points(Hs[fr[ok]], uv[ok])
+    return out, hidden
+
+
 def _track_meta(tracks: pd.DataFrame) -> pd.DataFrame:
     cols = [c for c in ("player_id", "team", "role") if c in tracks.columns]
     meta = tracks.groupby("track_id", sort=False)[cols].agg(
@@ -470,6 +529,7 @@ def find_impacts(
     game_id: str | None = None,
     candidates: bool = True,
     config: ImpactConfig | None = None,
+    H: npt.ArrayLike | None = None,
     **params: Any,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Impacts of one game: upstream events and/or built-in contact candidates.
@@ -483,6 +543,8 @@ def find_impacts(
         game_id: stamped on the outputs and used to pick this game's upstream events.
         candidates: also search the tracks for contacts.
         config / params: :class:`ImpactConfig` (``params`` override its fields).
+        H: optional (F, 3, 3) image→rink homographies by frame; with it (and boxes in
+            ``tracks``) the pre-impact positions are head-anchored (``head_anchor``).
 
     Returns:
         ``(impacts_df, player_impacts_df)`` with :data:`IMPACT_COLUMNS` and
@@ -507,12 +569,20 @@ def find_impacts(
     tr = tracks.sort_values(["track_id", "frame"]).reset_index(drop=True)
     occluded = _occluded_rows(tr, cfg.occlusion_iou)
     xy_fit = tr[["x_m", "y_m"]].to_numpy(dtype=float, copy=True)
+    xy_head = xy_fit
+    if H is not None and cfg.head_anchor != "off" and all(c in tr.columns for c in ("x1", "y1", "x2", "y2")):
+        xy_head, _ = head_anchored_positions(tr, H, shrink_tol=cfg.head_shrink_tol, mode=cfg.head_mode)
+        if cfg.head_anchor == "all":
+            xy_fit = xy_head
     xy_fit[occluded] = np.nan
+    xy_head[occluded] = np.nan
+    groups = tr.groupby("track_id", sort=False).indices.items()
     per_track = {
         tid: (tr["frame"].to_numpy(dtype=np.int64)[idx], xy_fit[idx],
               tr["score"].to_numpy(dtype=float)[idx] if "score" in tr.columns else np.ones(len(idx)))
-        for tid, idx in tr.groupby("track_id", sort=False).indices.items()
+        for tid, idx in groups
     }
+    head_xy = {tid: xy_head[idx] for tid, idx in tr.groupby("track_id", sort=False).indices.items()}
     sigma = {
         tid: estimate_noise_m(f[np.isfinite(p).all(axis=1)], p[np.isfinite(p).all(axis=1)])
         for tid, (f, p, _) in per_track.items()
@@ -561,12 +631,14 @@ def find_impacts(
     W = cfg.pre_window_frames
     for s in specs:
         f = s["frame"]
-        f_end = s.get("pre_end", f)
+        f_end = s.get("pre_end", f - cfg.pre_end_offset_frames)
         sides = [("a", s["a"])] + ([("b", s["b"])] if s["b"] is not None else [])
         pre: dict[str, PreImpact] = {}
         try:
             for side, tid in sides:
                 fr, xy, _ = per_track[tid]
+                if s["kind"] == "player-boards":
+                    xy = head_xy[tid]
                 pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid,
                                                 order=cfg.pre_order)
         except VelocityError as exc:

@@ -78,10 +78,19 @@ class ConstantVelocityKF:
         """Fuse a measured position ``z`` (ndim,) with noise covariance ``R`` (ndim, ndim)."""
         y, S = self.innovation(z, R)
         PHt = self.cov[:, : self.ndim]  # P Hᵀ with H = [I 0]
-        K = np.linalg.solve(S, PHt.T).T  # (2n, n)
+        K = PHt @ _inv_spd(S)  # (2n, n); S is symmetric
         self.mean = self.mean + K @ y
         self.cov = self.cov - K @ PHt.T
         self.cov = 0.5 * (self.cov + self.cov.T)
+
+
+def _inv_spd(S: FloatArray) -> FloatArray:
+    """Inverse of a small symmetric positive-definite matrix (closed form for 2×2)."""
+    if S.shape == (2, 2):
+        a, b, d = S[0, 0], S[0, 1], S[1, 1]
+        det = a * d - b * b
+        return np.array([[d, -b], [-b, a]]) / det
+    return np.linalg.inv(S)
 
 
 def constant_velocity_model(ndim: int, dt: float, accel_std: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:

@@ -153,9 +153,9 @@ def _mahalanobis_sq_2d(d: FloatArray, S: FloatArray) -> FloatArray:
     a, b, c = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
     det = a * c - b * b
     dx, dy = d[..., 0], d[..., 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = (c * dx * dx - 2 * b * dx * dy + a * dy * dy) / det
-    return np.where(det > 0, out, np.inf)
+    num = c * dx * dx - 2 * b * dx * dy + a * dy * dy
+    ok = (det > 0) & np.isfinite(num)
+    return np.divide(num, det, out=np.full_like(num, np.inf), where=ok)
 
 
 class RinkTracker:
@@ -456,10 +456,8 @@ class RinkTracker:
         c = self.config
         z = np.array([foot[di, 0], foot[di, 1], xyxy[di, 2] - xyxy[di, 0], box_h[di]])
         s = max(c.foot_rel_std * box_h[di], c.foot_min_std_px)
-        R = np.eye(4) * s * s
-        R[1, 1] *= v_scale * v_scale
-        R[3, 3] *= v_scale * v_scale
-        return z, R
+        vs = v_scale * v_scale
+        return z, np.diag(np.array([1.0, vs, 1.0, vs]) * (s * s))
 
     def _new_track(self, di: int, xyxy: FloatArray, foot: FloatArray, box_h: FloatArray,
                    feats: FloatArray | None, roles: npt.NDArray[np.str_], teams: npt.NDArray[np.str_],

@@ -41,3 +41,18 @@ def test_ingest_prints_the_report_and_a_missing_video_fails_with_status_2(
     captured = capsys.readouterr()
     assert "FAILED" in captured.out and "video file not found" in captured.out
     assert captured.err.strip().splitlines()[-1].startswith("rinkflow: error: 1 of 1 game(s) failed")
+
+
+@pytest.mark.flow
+@pytest.mark.slow
+@pytest.mark.usefixtures("prefect_harness")
+def test_demo_renders_ingests_and_prints_exposure_and_impacts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("tasks.synth.clip", reason="needs the oracle renderer tasks.synth.clip")
+    wh = tmp_path / "wh"
+    args = ["demo", "-w", str(wh), "--games", "1", "--seconds", "2", "--size", "320x180", "--detector", "truth_replay", "-q"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "player_exposure (top 10):" in out and "impacts (highest closing velocity):" in out
+    assert "processed: 1" in out and "oracle truth" in out
+    assert (wh / "rinkflow.duckdb").is_file() and list((wh / "mcap").rglob("*.mcap"))
+    assert list((wh / "parquet" / "velocities").rglob("*.parquet"))

@@ -87,3 +87,31 @@ def test_detections_table_numbers_boxes_within_each_frame() -> None:
     assert df["detection_id"].tolist() == [0, 0, 1, 2]
     assert df["class_name"].tolist() == ["player_dark", "player_light", "referee", "goalie_light"]
     assert df["team"].tolist() == ["dark", "light", "none", "light"]
+
+
+def test_one_model_for_persons_and_landmarks_runs_one_forward_pass_per_batch(tmp_path: Path) -> None:
+    """The default RinkNet gives persons and landmarks together: the chunk builds one detector
+    and calls ``detect_all`` once per batch (an untrained tiny net: only the wiring is checked)."""
+    training = pytest.importorskip("tasks.detection.training", reason="needs tasks.detection.training")
+    from tasks.detection.rinknet_model import RinkNet, RinkNetConfig
+
+    net = RinkNet(RinkNetConfig(input_w=128, input_h=64, widths=(8, 8, 16, 16), head=8))
+    training.save_model(net, tmp_path / "model", {"training": {"note": "flows test"}})
+    video = encode_clip(tmp_path / "g.mp4", 20)
+    opts = {"model_dir": str(tmp_path / "model")}
+    cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=10, batch_frames=8, detector="default", detector_options=opts,
+                                           landmark_detector="default", landmark_options=opts))
+    job = _jobs(video, 10)[0]
+    stages._DETECTORS.clear()
+    calls = []
+    path = stages.analyze_chunk(job, cfg, ChunkCache(tmp_path / "cache"))
+    (det,) = stages._DETECTORS.values()
+    original = det.detect_all
+    det.detect_all = lambda frames: calls.append(len(frames)) or original(frames)
+    again = stages.analyze_chunk(job, PipelineConfig(chunk=ChunkConfig(**{**cfg.chunk.__dict__, "batch_frames": 7})),
+                                 ChunkCache(tmp_path / "cache"))
+    assert again != path and calls == [7, 7, 6]
+    assert len(stages._DETECTORS) == 1
+    arrays = stages.load_chunks([again])
+    assert {"person_detection", "landmark_detection", "localize_chunk"} <= set(arrays["stages"].tolist())
+    stages._DETECTORS.clear()

@@ -56,3 +56,24 @@ def test_the_default_landmark_detector_finds_rink_points_near_the_truth(panning_
     assert len(pts) >= 4
     s = landmark_scores([lms], [(pts, [LANDMARK_GROUPS[g] for g in grp])], tol_px=3.0)  # 3 px at 640×360
     assert s["recall"] >= 0.5, s
+
+
+def test_the_detect_command_writes_boxes_and_landmarks_of_a_video(tmp_path: object) -> None:
+    from pathlib import Path
+
+    import pyarrow.parquet as pq
+
+    from rinkflow.cli import main
+    from tasks.synth.clip import write_clip
+    from tasks.synth.config import ClipConfig
+
+    out = Path(str(tmp_path))
+    paths = write_clip(ClipConfig(camera="panning", seed=77, n_frames=4, width=640, height=360), out)
+    assert paths.video is not None
+    rc = main(["detect", str(paths.video), "--out", str(out / "d.parquet"), "--quiet"])
+    assert rc == 0
+    boxes = pq.read_table(out / "d.parquet").to_pandas()
+    assert sorted(boxes["frame"].unique().tolist()) == [0, 1, 2, 3]
+    assert set(boxes["role"]) <= {"player", "goalie", "referee"}
+    assert len(pq.read_table(out / "d.landmarks.parquet")) > 0
+    assert main(["detect", str(out / "missing.mp4"), "--quiet"]) == 2
