@@ -345,19 +345,19 @@ def _merge_scales(
 ) -> tuple[Detections, LandmarkDetections]:
     """Merge per-scale results of one frame (first = full network input, then smaller ones).
 
-    Boxes: each scale is trusted in its own size range (as SNIP): the full-size pass for boxes
-    shorter than ``switch_px`` network-input pixels, a reduced pass for boxes at least that
-    tall *in its own input*; then NMS + cross-class de-duplication. Landmarks: the union, a
+    Boxes: each scale is trusted in its own size range (as SNIP), measured in full-pass input
+    pixels: the full pass below ``switch_px``, the next pass from there up (each further one
+    an octave higher); then NMS + cross-class de-duplication. Landmarks: the union, a
     point dropped when a higher-scored one of the same group lies within 4 px (input pixels
     of the full pass).
     """
     boxes, lms = [], []
     sy_full = results[0][2]
-    for i, (d, lm, sy) in enumerate(results):
-        h_in = (d.xyxy[:, 3] - d.xyxy[:, 1]) * sy
-        keep = h_in < switch_px if i == 0 else h_in >= switch_px
+    for i, (d, lm, _sy) in enumerate(results):
+        h_full = (d.xyxy[:, 3] - d.xyxy[:, 1]) * sy_full  # height in full-pass input pixels
+        keep = h_full < switch_px if i == 0 else h_full >= switch_px * 2 ** (i - 1)
         if 0 < i < len(results) - 1:
-            keep &= h_in < 2 * switch_px  # a middle scale covers one octave
+            keep &= h_full < switch_px * 2**i  # a middle scale covers one octave
         boxes.append(d[np.flatnonzero(keep)])
         lms.append(lm)
     xyxy = np.concatenate([b.xyxy for b in boxes])

@@ -231,7 +231,7 @@ def save_model(net: Any, out_dir: Path, info: dict[str, Any]) -> dict[str, Any]:
         dynamo=False,
         input_names=["bgr"],
         output_names=["person_heat", "person_reg", "landmark_heat", "landmark_reg"],
-        dynamic_axes={"bgr": {0: "batch"}},
+        dynamic_axes={"bgr": {0: "batch", 1: "height", 2: "width"}},  # any multiple of 32
         opset_version=17,
     )
     manifest = {

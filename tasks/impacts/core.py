@@ -70,21 +70,23 @@ class ImpactConfig:
     ``closing_method``: ``impact_parameter`` (default; robust to foot-point errors of the
     order of the body size, see :func:`_closing_by_impact_parameter`) or ``positions`` (the
     literal line of centres through the two measured positions at contact).
+    ``match_frame_tolerance``: an upstream event by track id matches a track seen at most this
+    many frames before the event.
     ``pre_end_offset_frames``: the pre-impact window of an upstream event ends this many
     frames before its contact frame (the velocity is not carried forward).
     ``head_anchor``: with homographies given to :func:`find_impacts`, the pre-impact positions
-    of boards impacts (``boards``, default), of all impacts (``all``) or of none (``off``) come
-    from :func:`head_anchored_positions` (``head_mode``, box-height threshold
-    ``head_shrink_tol``) — near the boards the skates are hidden and the box bottom stops at the
-    boards' edge (boards MAE 2.85 → 0.68 m/s on the tuning clips); for player–player contacts
-    it did not help (docs/benchmarks/velocity.md).
+    of all impacts (``all``, default), of boards impacts only (``boards``) or of none (``off``)
+    come from :func:`head_anchored_positions` (``head_mode``, box-height threshold
+    ``head_shrink_tol``): near the boards the skates are hidden and the box bottom stops at the
+    boards' edge, and behind another body the bottom is that body's outline; the box-height
+    test then replaces the ``occlusion_iou`` rule (docs/benchmarks/velocity.md).
     ``position_bias_m``: systematic foot-point error per player near contact (default 0.4 m,
     the scale measured on the oracle's boxes; 0 trusts the positions fully).
     Defaults of the candidate thresholds were chosen on oracle game clips
     (docs/benchmarks/velocity.md).
     """
 
-    pre_window_frames: int = 10
+    pre_window_frames: int = 20
     pre_method: str = "fit"
     pre_order: int = 1
     contact_distance_m: float = 0.9
@@ -106,7 +108,12 @@ class ImpactConfig:
     player_candidates: bool = True
     boards_candidates: bool = True
     pre_end_offset_frames: int = 0
-    head_anchor: str = "boards"
+    match_frame_tolerance: int = 10
+    approach_horizon_s: float = 0.0
+    impact_parameter_prior: str = "shrink"
+    approach_miss_m: float = 0.7
+    approach_distance_m: float = 3.0
+    head_anchor: str = "all"
     head_mode: str = "average"
     head_shrink_tol: float = 0.2
 
@@ -137,6 +144,8 @@ class ImpactConfig:
             raise VelocityArgumentError("on_unmatched", self.on_unmatched, "raise, drop")
         if not isinstance(self.pre_end_offset_frames, int) or self.pre_end_offset_frames < 0:
             raise VelocityArgumentError("pre_end_offset_frames", self.pre_end_offset_frames, "an integer ≥ 0")
+        if self.impact_parameter_prior not in ("shrink", "uniform"):
+            raise VelocityArgumentError("impact_parameter_prior", self.impact_parameter_prior, "shrink, uniform")
         if self.head_anchor not in ("boards", "all", "off"):
             raise VelocityArgumentError("head_anchor", self.head_anchor, "boards, all, off")
         if self.head_mode not in ("average", "hidden_only"):
@@ -327,6 +336,15 @@ def player_contact_candidates(
             with np.errstate(invalid="ignore", divide="ignore"):
                 iou = inter / ((ax2 - ax1) * (ay2 - ay1) + (bx2 - bx1) * (by2 - by1) - inter)
             near |= (d <= cfg.overlap_distance_m) & (np.nan_to_num(iou) >= cfg.overlap_iou)
+        if cfg.approach_horizon_s > 0:
+            # time to closest approach of the smoothed states, and the predicted miss distance
+            rvx = pairs["vx_mps_b"].to_numpy() - pairs["vx_mps_a"].to_numpy()
+            rvy = pairs["vy_mps_b"].to_numpy() - pairs["vy_mps_a"].to_numpy()
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t_star = -(dx * rvx + dy * rvy) / (rvx**2 + rvy**2)
+            miss = np.hypot(dx + rvx * t_star, dy + rvy * t_star)
+            near |= ((d <= cfg.approach_distance_m) & (t_star >= 0) & (t_star <= cfg.approach_horizon_s)
+                     & (miss <= cfg.approach_miss_m))
         keep = near & (closing >= cfg.min_closing_mps)
         hit = pairs.loc[keep, ["frame", "track_id_a", "track_id_b"]].copy()
         hit["dist"] = d[keep]
@@ -364,7 +382,7 @@ def boards_contact_candidates(
 def _closing_by_impact_parameter(
     fa: npt.NDArray[np.int64], xa: FloatArray, fb: npt.NDArray[np.int64], xb: FloatArray,
     f_end: int, window: int, dv: FloatArray, dv_cov: FloatArray, r: float, bias_m: float,
-    sigma_a: float, sigma_b: float,
+    sigma_a: float, sigma_b: float, prior: str = "shrink",
 ) -> tuple[float, float]:
     """Closing velocity from the relative velocity and the impact parameter.
 
@@ -373,7 +391,10 @@ def _closing_by_impact_parameter(
     the approach where both are seen, then shrunk by its error variance (per-frame noise /
     N plus ``2 · bias_m²`` for the players' systematic foot-point errors). With centres ``r``
     apart at contact, the line of centres makes angle ``asin(β / r)`` with ``dv``:
-    closing = |dv| · √(1 − β²/r²). Returns (closing, variance).
+    closing = |dv| · √(1 − β²/r²). ``prior='shrink'``: β² shrunk by its error variance (a
+    measured |β| ≥ r gives 0 — a miss, although the bodies touched); ``prior='uniform'``: the
+    posterior mean of √(1 − β²/r²) with β uniform on (−r, r) (they touched) and the measured β
+    normal around it. Returns (closing, variance).
     """
     speed = float(np.hypot(*dv))
     if speed < 1e-9:
@@ -386,6 +407,21 @@ def _closing_by_impact_parameter(
     ok = np.isfinite(dp).all(axis=1)
     dp = dp[ok]
     var_beta = 2 * bias_m**2 + (sigma_a**2 + sigma_b**2) / max(len(dp), 1)
+    if prior == "uniform":
+        # posterior of the true impact parameter given that the bodies touch (|β| < r,
+        # uniform) and the measured β ~ N(β, var_beta): E[cos] and its variance
+        beta_m = float(np.mean(u[0] * dp[:, 1] - u[1] * dp[:, 0])) if len(dp) else 0.0
+        grid = np.linspace(-r, r, 401)
+        w = np.exp(-0.5 * (beta_m - grid) ** 2 / max(var_beta, 1e-12))
+        if not w.sum() > 0:
+            w = (np.abs(grid - np.clip(beta_m, -r, r)) == np.abs(grid - np.clip(beta_m, -r, r)).min()).astype(float)
+        w /= w.sum()
+        cos_g = np.sqrt(np.clip(1.0 - (grid / r) ** 2, 0.0, 1.0))
+        cos_m = float(w @ cos_g)
+        var_cos = max(float(w @ cos_g**2) - cos_m**2, 0.0)
+        sin_m = math.copysign(math.sqrt(max(1.0 - cos_m**2, 0.0)), beta_m)
+        n_m = cos_m * u + sin_m * np.array([-u[1], u[0]])
+        return speed * cos_m, float(n_m @ dv_cov @ n_m + speed**2 * var_cos)
     if len(dp) == 0:
         beta2 = 0.0
     else:
@@ -569,13 +605,13 @@ def find_impacts(
     tr = tracks.sort_values(["track_id", "frame"]).reset_index(drop=True)
     occluded = _occluded_rows(tr, cfg.occlusion_iou)
     xy_fit = tr[["x_m", "y_m"]].to_numpy(dtype=float, copy=True)
+    xy_fit[occluded] = np.nan
     xy_head = xy_fit
     if H is not None and cfg.head_anchor != "off" and all(c in tr.columns for c in ("x1", "y1", "x2", "y2")):
+        # head-anchored rows handle a hidden box bottom themselves (no occlusion_iou masking)
         xy_head, _ = head_anchored_positions(tr, H, shrink_tol=cfg.head_shrink_tol, mode=cfg.head_mode)
         if cfg.head_anchor == "all":
             xy_fit = xy_head
-    xy_fit[occluded] = np.nan
-    xy_head[occluded] = np.nan
     groups = tr.groupby("track_id", sort=False).indices.items()
     per_track = {
         tid: (tr["frame"].to_numpy(dtype=np.int64)[idx], xy_fit[idx],
@@ -592,7 +628,7 @@ def find_impacts(
     if upstream_events is not None:
         ev = upstream_events if isinstance(upstream_events, pd.DataFrame) and "track_a" in upstream_events.columns \
             else match_events(load_impact_events(upstream_events), tracks, fps, game_id, cfg.max_match_px,
-                              on_unmatched=cfg.on_unmatched, frame_tolerance=cfg.pre_window_frames)
+                              on_unmatched=cfg.on_unmatched, frame_tolerance=cfg.match_frame_tolerance)
         for _, r in ev.iterrows():
             ct = r["contact_type"]
             kind = r["kind"]
@@ -674,6 +710,7 @@ def find_impacts(
                 closing, var_c = _closing_by_impact_parameter(
                     ta[0], ta[1], tb[0], tb[1], f_end, W, dv, pa.v_cov + pb.v_cov,
                     cfg.contact_radius_m, cfg.position_bias_m, sigma[s["a"]], sigma[s["b"]],
+                    prior=cfg.impact_parameter_prior,
                 )
             else:
                 n = d / max(dist, 1e-9)

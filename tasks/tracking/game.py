@@ -197,11 +197,10 @@ def _mean_features(track_ids: npt.NDArray[np.int64], feats: FloatArray | None) -
     """track_id → L2-normalised mean of its finite feature rows."""
     if feats is None:
         return {}
-    out: dict[int, FloatArray] = {}
     ok = np.isfinite(feats).all(axis=1)
-    for tid in np.unique(track_ids):
-        rows = feats[(track_ids == tid) & ok]
-        if len(rows):
-            m = rows.mean(axis=0)
-            out[int(tid)] = m / max(float(np.linalg.norm(m)), 1e-12)
-    return out
+    if not ok.any():
+        return {}
+    means = pd.DataFrame(feats[ok]).groupby(track_ids[ok]).mean()
+    M = means.to_numpy(float)
+    M = M / np.maximum(np.linalg.norm(M, axis=1, keepdims=True), 1e-12)
+    return {int(t): M[i] for i, t in enumerate(means.index)}

@@ -90,7 +90,7 @@ def _inv_spd(S: FloatArray) -> FloatArray:
         a, b, d = S[0, 0], S[0, 1], S[1, 1]
         det = a * d - b * b
         return np.array([[d, -b], [-b, a]]) / det
-    return np.linalg.inv(S)
+    return np.asarray(np.linalg.inv(S), dtype=np.float64)
 
 
 def constant_velocity_model(ndim: int, dt: float, accel_std: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:

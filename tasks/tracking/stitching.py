@@ -84,36 +84,31 @@ def fragment_summary(tracks: pd.DataFrame, features: dict[int, FloatArray], end_
 def link_cost(frag: pd.DataFrame, fps: float, config: StitchConfig) -> FloatArray:
     """(K, K) cost of linking fragment i's end to fragment j's start (INFEASIBLE if not allowed)."""
     K = len(frag)
-    cost = np.full((K, K), INFEASIBLE)
-    start = frag["start"].to_numpy()
-    end = frag["end"].to_numpy()
-    team = frag["team"].to_numpy()
-    role = frag["role"].to_numpy()
+    if K == 0:
+        return np.zeros((0, 0))
+    start = frag["start"].to_numpy(float)
+    end = frag["end"].to_numpy(float)
+    team = frag["team"].to_numpy(str)
+    role = frag["role"].to_numpy(str)
     E = frag[["ex", "ey"]].to_numpy(float)
     S = frag[["sx", "sy"]].to_numpy(float)
-    feats = frag["feature"].tolist()
-    for i in range(K):
-        for j in range(K):
-            gap_s = (start[j] - end[i]) / fps
-            if gap_s <= 0 or gap_s > config.max_gap_s or team[i] != team[j] or role[i] != role[j]:
-                continue
-            if feats[i] is None or feats[j] is None:
-                continue
-            app = float(np.clip(1.0 - np.dot(feats[i], feats[j]), 0.0, 2.0))
-            if app > config.max_appearance:
-                continue
-            if np.isfinite(E[i]).all() and np.isfinite(S[j]).all():
-                dist = max(0.0, float(np.linalg.norm(S[j] - E[i])) - config.position_slack_m)
-                speed = dist / gap_s
-                if speed > config.max_speed_mps:
-                    continue
-            elif gap_s <= config.max_gap_no_rink_s:
-                speed = 0.5 * config.max_speed_mps
-            else:
-                continue
-            cost[i, j] = (app + config.speed_weight * speed / config.max_speed_mps
-                          + config.gap_weight * gap_s / config.max_gap_s)
-    return cost
+    has_f = np.array([f is not None for f in frag["feature"]])
+    D = len(next(f for f in frag["feature"] if f is not None)) if has_f.any() else 1
+    Fm = np.stack([f if f is not None else np.zeros(D) for f in frag["feature"]])
+    gap_s = (start[None, :] - end[:, None]) / fps
+    app = np.clip(1.0 - Fm @ Fm.T, 0.0, 2.0)
+    allowed = ((gap_s > 0) & (gap_s <= config.max_gap_s) & (team[:, None] == team[None, :])
+               & (role[:, None] == role[None, :]) & has_f[:, None] & has_f[None, :]
+               & (app <= config.max_appearance))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dist = np.maximum(0.0, np.linalg.norm(S[None, :, :] - E[:, None, :], axis=2) - config.position_slack_m)
+        speed = dist / gap_s
+    on_ice = np.isfinite(E).all(axis=1)[:, None] & np.isfinite(S).all(axis=1)[None, :]
+    speed = np.where(on_ice, speed, 0.5 * config.max_speed_mps)
+    allowed &= np.where(on_ice, speed <= config.max_speed_mps, gap_s <= config.max_gap_no_rink_s)
+    cost = (app + config.speed_weight * speed / config.max_speed_mps
+            + config.gap_weight * gap_s / config.max_gap_s)
+    return np.where(allowed, cost, INFEASIBLE)
 
 
 def stitch_fragments(tracks: pd.DataFrame, features: dict[int, FloatArray], fps: float,

@@ -148,6 +148,12 @@ def test_two_training_steps_run_save_and_reload_with_checksums(tmp_path: Path) -
     frames2[0][10:20] = 200  # different pixels: a new pass
     lm_det.detect([frames2[0].copy()])
     assert calls == [1, 1]
+    # a second, half-size pass runs through the same ONNX graph (dynamic input size)
+    multi = RinkNetDetector(tmp_path / "m", scales=(1.0, 0.5), decode=DecodeConfig(0.01, 0.01))
+    persons2, lms2 = multi.detect_all([np.full((72, 128, 3), 60, np.uint8)])
+    assert len(persons2) == 1 and len(lms2) == 1
+    with pytest.raises(InvalidArgumentError, match="scales"):
+        RinkNetDetector(tmp_path / "m", scales=(0.5,))
     # a tampered weight file fails the checksum
     w = tmp_path / "m" / "rinknet.safetensors"
     w.write_bytes(w.read_bytes()[:-8] + b"\0" * 8)
@@ -161,3 +167,18 @@ def test_a_missing_or_broken_manifest_raises_model_error(tmp_path: Path) -> None
     (tmp_path / "rinknet.json").write_text(json.dumps({"config": {}}))
     with pytest.raises(ModelError, match="sha256"):
         RinkNetDetector(tmp_path)
+
+
+def test_merging_scales_trusts_each_pass_in_its_own_size_range() -> None:
+    from tasks.detection.rinknet import _merge_scales
+    from tasks.detection.types import Detections, LandmarkDetections
+
+    # full pass (network input = 0.5 × original): a small box (40 px → 20 in) and a big one (200 → 100)
+    full = Detections([[0, 0, 20, 40], [100, 0, 180, 200]], [0.9, 0.6], [0, 1])
+    half = Detections([[10, 0, 30, 40], [102, 2, 182, 202]], [0.5, 0.8], [0, 1])
+    lm_a = LandmarkDetections([[50.0, 50.0]], [0.9], ["centre_dot"])
+    lm_b = LandmarkDetections([[51.0, 50.0], [300.0, 10.0]], [0.5, 0.7], ["centre_dot", "goalpost"])
+    boxes, lms = _merge_scales([(full, lm_a, 0.5), (half, lm_b, 0.25)], 64.0, DecodeConfig())
+    got = sorted(zip(boxes.xyxy[:, 0].tolist(), boxes.score.tolist(), strict=True))
+    assert got == [(0.0, pytest.approx(0.9)), (102.0, pytest.approx(0.8))]
+    assert sorted(lms.group.tolist()) == ["centre_dot", "goalpost"]  # the near-duplicate dot merged

@@ -61,12 +61,14 @@ def test_a_box_whose_bottom_stops_at_the_boards_is_flagged_and_its_foot_follows_
 def test_a_player_into_the_boards_behind_them_keeps_the_normal_closing_velocity_with_homographies() -> None:
     tracks, c, _ = _boards_run()
     vel = estimate_velocities(tracks, FPS, "kalman")
-    plain, _ = find_impacts(tracks, vel, FPS, NHL, _event(c), game_id="g1", candidates=False)
-    head, _ = find_impacts(tracks, vel, FPS, NHL, _event(c), game_id="g1", candidates=False, H=H1)
-    assert head.closing_velocity_mps.iloc[0] == pytest.approx(5.0, abs=0.3)
+    plain, _ = find_impacts(tracks, vel, FPS, NHL, _event(c), game_id="g1", candidates=False, pre_window_frames=10)
+    for w in (10, 20):
+        head, _ = find_impacts(tracks, vel, FPS, NHL, _event(c), game_id="g1", candidates=False, H=H1,
+                               pre_window_frames=w)
+        assert head.closing_velocity_mps.iloc[0] == pytest.approx(5.0, abs=0.3)
     assert plain.closing_velocity_mps.iloc[0] < 2.5  # the stuck box bottom says "stopped"
     off, _ = find_impacts(tracks, vel, FPS, NHL, _event(c), game_id="g1", candidates=False, H=H1,
-                          head_anchor="off")
+                          head_anchor="off", pre_window_frames=10)
     assert off.closing_velocity_mps.iloc[0] == pytest.approx(plain.closing_velocity_mps.iloc[0])
 
 

@@ -177,3 +177,11 @@ def test_roster_names_players_and_rejects_a_team_clash(tmp_path) -> None:
         load_roster(tmp_path / "bad.csv")
     with pytest.raises(RosterError, match="not found"):
         load_roster(tmp_path / "nope.csv")
+
+
+def test_tracking_runs_without_appearance_and_without_any_homography(clip) -> None:
+    g, dets, _, _ = clip
+    df = track_game(dets, None, None, g.fps)
+    assert df["x_m"].isna().all()
+    assert df.attrs["counters"]["frames_without_homography"] == g.n_frames
+    assert evaluate_tracks(g.objects, df, id_col="player_id")["idf1"] > 0.8
