@@ -13,6 +13,10 @@ detector-like jitter, and per-frame homographies fitted to jittered visible land
 H) or ``module:function`` for the real pipeline, called as ``fn(truth_dir, video_path, rng)``
 and returning a :class:`ClipInput`.
 
+Impacts: tune on seeds 9101–9116, report on the held-out seeds 9201–9212
+(``--skip-study --game-seeds 9201,...,9212``); the default ``--game-seeds`` are the original
+six tuning seeds.
+
 Run:  .venv/bin/python benchmarks/velocity.py [--quick] [--source truth-boxes]
 Clips are rendered once (truth only, no video for truth sources) into ``data/bench/velocity``.
 """
@@ -233,7 +237,7 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
     per_method: dict[str, list[pd.DataFrame]] = {m: [] for m in METHODS}
     closing_rows = []
     n_unmatched: dict[str, int] = {}
-    det = {"tp": 0, "n_cand": 0, "found": 0, "n_scripted": 0, "n_truth": 0}
+    det: dict[str, Any] = {"n_scripted": 0, "n_truth": 0}
     for seed in args.game_seeds:
         for cam in args.game_cameras:
             cfg = ClipConfig(scenario="game", camera=cam, seed=seed, n_frames=args.game_frames, fps=30)
@@ -262,10 +266,12 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
                     "contact_type": ["shoulder" if b >= 0 else "boards" for b in scripted["object_b"]],
                 })
                 for label, vtab, kw in (
-                    ("ours (fit window 10)", ours, {"pre_method": "fit"}),
-                    ("ours (fit window 20)", ours, {"pre_method": "fit", "pre_window_frames": 20}),
+                    ("ours (default: fit 20, head-anchored)", ours, {"H": inp.H}),
+                    ("ours (fit 20, box bottoms, no H)", ours, {}),
+                    ("ours (fit 10, head-anchored)", ours, {"H": inp.H, "pre_window_frames": 10}),
+                    ("previous (fit 10, box bottoms, no H)", ours, {"pre_window_frames": 10}),
                     ("published (difference 10, positions)", vels["window10 (published)"],
-                     {"pre_method": "difference", "closing_method": "positions"}),
+                     {"pre_method": "difference", "closing_method": "positions", "pre_window_frames": 10}),
                 ):
                     imp, _ = find_impacts(inp.tracks, vtab, 30.0, rink, ev, game_id=cfg.clip_id, candidates=False,
                                           on_unmatched="drop", **kw)
@@ -275,11 +281,12 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
                     for r in j.itertuples():
                         closing_rows.append({"method": label, "clip": cfg.clip_id, "kind": r.kind,
                                              "true": r.closing_velocity_mps_true, "est": r.closing_velocity_mps})
-            cand, _ = find_impacts(inp.tracks, ours, 30.0, rink, None, game_id=cfg.clip_id)
-            tp, nc, found = _match_impacts(cand, timp)
-            det["tp"] += tp
-            det["n_cand"] += nc
-            det["found"] += found
+            for label, kw in (("", {"H": inp.H}), ("no_h_", {}), ("previous_", {"pre_window_frames": 10})):
+                cand, _ = find_impacts(inp.tracks, ours, 30.0, rink, None, game_id=cfg.clip_id, **kw)
+                tp, nc, found = _match_impacts(cand, timp)
+                det[f"{label}tp"] = det.get(f"{label}tp", 0) + tp
+                det[f"{label}n_cand"] = det.get(f"{label}n_cand", 0) + nc
+                det[f"{label}found"] = det.get(f"{label}found", 0) + found
     res: dict[str, Any] = {"speed": {}, "closing": {}, "candidates": det, "closing_unmatched": n_unmatched}
     for name, parts in per_method.items():
         m = pd.concat(parts, ignore_index=True)
@@ -294,8 +301,9 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
             res["closing"][f"{label} {kind}"] = {"n": len(g), "mae_mps": float(np.abs(g["est"] - g["true"]).mean())}
         for label, g in cr.groupby("method"):
             res["closing"][f"{label} all"] = {"n": len(g), "mae_mps": float(np.abs(g["est"] - g["true"]).mean())}
-    det["recall_scripted"] = det["found"] / max(det["n_scripted"], 1)
-    det["precision"] = det["tp"] / max(det["n_cand"], 1)
+    for label in ("", "no_h_", "previous_"):
+        det[f"{label}recall_scripted"] = det.get(f"{label}found", 0) / max(det["n_scripted"], 1)
+        det[f"{label}precision"] = det.get(f"{label}tp", 0) / max(det.get(f"{label}n_cand", 0), 1)
     return res
 
 
@@ -381,8 +389,10 @@ def main(argv: list[str] | None = None) -> int:
         for k, r in g["closing"].items():
             print(f"closing velocity {k:40s} n={r['n']:3d} MAE={r['mae_mps']:.3f} m/s")
         d = g["candidates"]
-        print(f"contact candidates: recall(scripted)={d['recall_scripted']:.2f} ({d['found']}/{d['n_scripted']}), "
-              f"precision={d['precision']:.2f} ({d['tp']}/{d['n_cand']}; truth impacts incl. unscripted {d['n_truth']})")
+        for label, name in (("", "default, H"), ("no_h_", "default, no H"), ("previous_", "previous (window 10, no H)")):
+            print(f"contact candidates [{name}]: recall(scripted)={d[label + 'recall_scripted']:.2f} "
+                  f"({d.get(label + 'found', 0)}/{d['n_scripted']}), precision={d[label + 'precision']:.2f} "
+                  f"({d.get(label + 'tp', 0)}/{d.get(label + 'n_cand', 0)}; truth impacts incl. unscripted {d['n_truth']})")
         out["game"] = g
     print(f"\n(total {time.time() - t0:.0f} s)")
     if args.json:

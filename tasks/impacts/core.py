@@ -1,9 +1,12 @@
 """Contacts → pre-impact velocities → closing velocity (docs/CONTRACTS.md §5, DESIGN §3).
 
 * Pre-impact velocity of a player: least-squares line through its rink positions over the
-  ``pre_window_frames`` frames ending at contact (``fit``, default; uses no frame after
-  contact, unlike the smoothed velocity table) or the published two-point window difference
-  (``difference``).
+  ``pre_window_frames`` frames (default 20: on held-out oracle clips it beat 10, whose slope
+  is too noisy with box-based foot points) ending at contact (``fit``, default; uses no frame
+  after contact, unlike the smoothed velocity table) or the published two-point window
+  difference (``difference``). Given the homographies (``find_impacts(..., H=)``), the
+  positions are head-anchored (:func:`head_anchored_positions`): the box top plus the track's
+  recent box height stands in for a box bottom hidden by the boards or by another body.
 * Closing velocity: ``(v_a − v_b) · n`` with ``n`` the unit vector from a to b at contact
   (positive when approaching). Foot points are off by tens of centimetres (sticks, strides,
   the opponent hiding the skates at contact) — as much as the centres' separation — so by
@@ -72,8 +75,6 @@ class ImpactConfig:
     literal line of centres through the two measured positions at contact).
     ``match_frame_tolerance``: an upstream event by track id matches a track seen at most this
     many frames before the event.
-    ``pre_end_offset_frames``: the pre-impact window of an upstream event ends this many
-    frames before its contact frame (the velocity is not carried forward).
     ``head_anchor``: with homographies given to :func:`find_impacts`, the pre-impact positions
     of all impacts (``all``, default), of boards impacts only (``boards``) or of none (``off``)
     come from :func:`head_anchored_positions` (``head_mode``, box-height threshold
@@ -107,12 +108,7 @@ class ImpactConfig:
     on_unmatched: str = "raise"
     player_candidates: bool = True
     boards_candidates: bool = True
-    pre_end_offset_frames: int = 0
     match_frame_tolerance: int = 10
-    approach_horizon_s: float = 0.0
-    impact_parameter_prior: str = "shrink"
-    approach_miss_m: float = 0.7
-    approach_distance_m: float = 3.0
     head_anchor: str = "all"
     head_mode: str = "average"
     head_shrink_tol: float = 0.2
@@ -142,10 +138,8 @@ class ImpactConfig:
             raise VelocityArgumentError("position_bias_m", self.position_bias_m, "≥ 0")
         if self.on_unmatched not in ("raise", "drop"):
             raise VelocityArgumentError("on_unmatched", self.on_unmatched, "raise, drop")
-        if not isinstance(self.pre_end_offset_frames, int) or self.pre_end_offset_frames < 0:
-            raise VelocityArgumentError("pre_end_offset_frames", self.pre_end_offset_frames, "an integer ≥ 0")
-        if self.impact_parameter_prior not in ("shrink", "uniform"):
-            raise VelocityArgumentError("impact_parameter_prior", self.impact_parameter_prior, "shrink, uniform")
+        if not isinstance(self.match_frame_tolerance, int) or self.match_frame_tolerance < 0:
+            raise VelocityArgumentError("match_frame_tolerance", self.match_frame_tolerance, "an integer ≥ 0")
         if self.head_anchor not in ("boards", "all", "off"):
             raise VelocityArgumentError("head_anchor", self.head_anchor, "boards, all, off")
         if self.head_mode not in ("average", "hidden_only"):
@@ -189,9 +183,9 @@ def pre_impact_velocity(
 
     ``forward``: causal constant-acceleration Kalman filter over the track's history up to
     contact (no frame after it; the window only bounds how recent the last position must be:
-    ≥ max(3, window/2 + 1) positions in the window, else it reaches back like ``fit``);
+    ≥ max(3, min(window/2 + 1, 6)) positions in the window, else it reaches back like ``fit``);
     ``fit``: least-squares line (``order=2``: parabola, whose slope at contact follows an
-    acceleration into the hit at the cost of more noise) (needs ≥ max(3, window/2 + 1) finite positions; where
+    acceleration into the hit at the cost of more noise) (needs ≥ max(3, min(window/2 + 1, 6)) finite positions; where
     positions are missing — e.g. the player is hidden behind the opponent at contact — the
     window reaches further back, up to ``max_window_frames``, default 3 × window);
     ``difference`` (published): ``(p[e] − p[s]) / ((e − s) / fps)`` with ``e`` the last
@@ -228,7 +222,7 @@ def pre_impact_velocity(
         v = (p[e] - p[s_]) / dt
         xy_c = p[e] + v * (contact_frame - f[e]) / fps
         return PreImpact(xy_c, v, 2 * var / dt**2 * np.eye(2), 2)
-    need = max(3, window_frames // 2 + 1)
+    need = max(3, min(window_frames // 2 + 1, 6))  # a long window asks no more than 10 did
     if method == "forward":
         return _forward_filter(f, p, finite, contact_frame, fps, window_frames, need, var, label,
                                max_window_frames if max_window_frames is not None else 3 * window_frames)
@@ -336,15 +330,6 @@ def player_contact_candidates(
             with np.errstate(invalid="ignore", divide="ignore"):
                 iou = inter / ((ax2 - ax1) * (ay2 - ay1) + (bx2 - bx1) * (by2 - by1) - inter)
             near |= (d <= cfg.overlap_distance_m) & (np.nan_to_num(iou) >= cfg.overlap_iou)
-        if cfg.approach_horizon_s > 0:
-            # time to closest approach of the smoothed states, and the predicted miss distance
-            rvx = pairs["vx_mps_b"].to_numpy() - pairs["vx_mps_a"].to_numpy()
-            rvy = pairs["vy_mps_b"].to_numpy() - pairs["vy_mps_a"].to_numpy()
-            with np.errstate(invalid="ignore", divide="ignore"):
-                t_star = -(dx * rvx + dy * rvy) / (rvx**2 + rvy**2)
-            miss = np.hypot(dx + rvx * t_star, dy + rvy * t_star)
-            near |= ((d <= cfg.approach_distance_m) & (t_star >= 0) & (t_star <= cfg.approach_horizon_s)
-                     & (miss <= cfg.approach_miss_m))
         keep = near & (closing >= cfg.min_closing_mps)
         hit = pairs.loc[keep, ["frame", "track_id_a", "track_id_b"]].copy()
         hit["dist"] = d[keep]
@@ -382,7 +367,7 @@ def boards_contact_candidates(
 def _closing_by_impact_parameter(
     fa: npt.NDArray[np.int64], xa: FloatArray, fb: npt.NDArray[np.int64], xb: FloatArray,
     f_end: int, window: int, dv: FloatArray, dv_cov: FloatArray, r: float, bias_m: float,
-    sigma_a: float, sigma_b: float, prior: str = "shrink",
+    sigma_a: float, sigma_b: float,
 ) -> tuple[float, float]:
     """Closing velocity from the relative velocity and the impact parameter.
 
@@ -391,10 +376,7 @@ def _closing_by_impact_parameter(
     the approach where both are seen, then shrunk by its error variance (per-frame noise /
     N plus ``2 · bias_m²`` for the players' systematic foot-point errors). With centres ``r``
     apart at contact, the line of centres makes angle ``asin(β / r)`` with ``dv``:
-    closing = |dv| · √(1 − β²/r²). ``prior='shrink'``: β² shrunk by its error variance (a
-    measured |β| ≥ r gives 0 — a miss, although the bodies touched); ``prior='uniform'``: the
-    posterior mean of √(1 − β²/r²) with β uniform on (−r, r) (they touched) and the measured β
-    normal around it. Returns (closing, variance).
+    closing = |dv| · √(1 − β²/r²). Returns (closing, variance).
     """
     speed = float(np.hypot(*dv))
     if speed < 1e-9:
@@ -407,21 +389,6 @@ def _closing_by_impact_parameter(
     ok = np.isfinite(dp).all(axis=1)
     dp = dp[ok]
     var_beta = 2 * bias_m**2 + (sigma_a**2 + sigma_b**2) / max(len(dp), 1)
-    if prior == "uniform":
-        # posterior of the true impact parameter given that the bodies touch (|β| < r,
-        # uniform) and the measured β ~ N(β, var_beta): E[cos] and its variance
-        beta_m = float(np.mean(u[0] * dp[:, 1] - u[1] * dp[:, 0])) if len(dp) else 0.0
-        grid = np.linspace(-r, r, 401)
-        w = np.exp(-0.5 * (beta_m - grid) ** 2 / max(var_beta, 1e-12))
-        if not w.sum() > 0:
-            w = (np.abs(grid - np.clip(beta_m, -r, r)) == np.abs(grid - np.clip(beta_m, -r, r)).min()).astype(float)
-        w /= w.sum()
-        cos_g = np.sqrt(np.clip(1.0 - (grid / r) ** 2, 0.0, 1.0))
-        cos_m = float(w @ cos_g)
-        var_cos = max(float(w @ cos_g**2) - cos_m**2, 0.0)
-        sin_m = math.copysign(math.sqrt(max(1.0 - cos_m**2, 0.0)), beta_m)
-        n_m = cos_m * u + sin_m * np.array([-u[1], u[0]])
-        return speed * cos_m, float(n_m @ dv_cov @ n_m + speed**2 * var_cos)
     if len(dp) == 0:
         beta2 = 0.0
     else:
@@ -667,7 +634,7 @@ def find_impacts(
     W = cfg.pre_window_frames
     for s in specs:
         f = s["frame"]
-        f_end = s.get("pre_end", f - cfg.pre_end_offset_frames)
+        f_end = s.get("pre_end", f)
         sides = [("a", s["a"])] + ([("b", s["b"])] if s["b"] is not None else [])
         pre: dict[str, PreImpact] = {}
         try:
@@ -710,7 +677,6 @@ def find_impacts(
                 closing, var_c = _closing_by_impact_parameter(
                     ta[0], ta[1], tb[0], tb[1], f_end, W, dv, pa.v_cov + pb.v_cov,
                     cfg.contact_radius_m, cfg.position_bias_m, sigma[s["a"]], sigma[s["b"]],
-                    prior=cfg.impact_parameter_prior,
                 )
             else:
                 n = d / max(dist, 1e-9)

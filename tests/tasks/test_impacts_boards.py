@@ -82,7 +82,45 @@ def test_head_anchoring_leaves_a_fully_visible_player_where_the_boxes_put_him() 
 
 
 @pytest.mark.parametrize(("field", "value"), [("head_anchor", "feet"), ("head_mode", "max"),
-                                              ("head_shrink_tol", 1.5), ("pre_end_offset_frames", -1)])
+                                              ("head_shrink_tol", 1.5), ("match_frame_tolerance", -1)])
 def test_invalid_head_anchor_settings_name_the_field(field: str, value: object) -> None:
     with pytest.raises(RinkflowError, match=field):
         ImpactConfig(**{field: value})
+
+
+def _head_on_with_hidden_legs(hide_frames: int = 8, hide_px: float = 30.0):
+    """Player 1 at +4.6 m/s meets player 2 at −3.0 m/s head-on along x (closing 7.6 m/s);
+    over the last ``hide_frames`` frames before contact player 2's legs are hidden (box bottom
+    raised by ``hide_px``), as behind a nearer body. Returns (tracks, contact frame)."""
+    n = 60
+    t = np.arange(n) / FPS
+    a = np.stack([-5 + 4.6 * t, np.full(n, 1.0)], axis=1)
+    b = np.stack([5 - 3.0 * t, np.full(n, 1.0)], axis=1)
+    c = int(np.flatnonzero(b[:, 0] - a[:, 0] <= 0.6)[0])
+    a[c:], b[c:] = a[c], b[c]
+    rng = np.random.default_rng(3)
+    parts = []
+    for tid, team, xy in ((1, "light", a), (2, "dark", b)):
+        u, v = 640 + PX_PER_M * xy[:, 0], 500 - PX_PER_M * xy[:, 1]
+        y2 = v.copy()
+        if tid == 2:
+            y2[c - hide_frames:c + 1] -= hide_px
+        box = np.stack([u - 15, v - 80, u + 15, y2], axis=1) + rng.normal(0, 0.3, (n, 4))
+        parts.append(pd.DataFrame({
+            "frame": np.arange(n), "track_id": tid, "player_id": f"p{tid}", "team": team, "role": "player",
+            "x1": box[:, 0], "y1": box[:, 1], "x2": box[:, 2], "y2": box[:, 3], "score": 0.9,
+            "x_m": ((box[:, 0] + box[:, 2]) / 2 - 640) / PX_PER_M, "y_m": (500 - box[:, 3]) / PX_PER_M,
+        }))
+    return pd.concat(parts, ignore_index=True), c
+
+
+def test_a_head_on_hit_with_the_rear_players_legs_hidden_keeps_its_closing_velocity_with_homographies() -> None:
+    tracks, c = _head_on_with_hidden_legs()
+    vel = estimate_velocities(tracks, FPS, "kalman")
+    ev = pd.DataFrame({"event_id": ["e1"], "game_id": "g1", "frame": [c], "player_a_track_id": [1],
+                       "player_b_track_id": [2], "contact_type": ["shoulder"]})
+    head, pim = find_impacts(tracks, vel, FPS, NHL, ev, game_id="g1", candidates=False, H=H1)
+    assert head.closing_velocity_mps.iloc[0] == pytest.approx(7.6, abs=0.3)
+    assert pim.set_index("side").loc["b", "vy_mps"] == pytest.approx(0.0, abs=0.3)
+    _, pim_raw = find_impacts(tracks, vel, FPS, NHL, ev, game_id="g1", candidates=False, occlusion_iou=1.0)
+    assert abs(pim_raw.set_index("side").loc["b", "vy_mps"]) > 1.0  # the raised box bottom reads as motion
