@@ -235,7 +235,8 @@ class RinkNetDetector:
     Args:
         model_dir: folder with ``rinknet.json`` and weights (default: the shipped ``models/``).
         backend: ``onnxruntime`` (default, fastest here), ``torch`` (eager) or ``cv2`` (cv2.dnn).
-        num_threads: intra-op threads (None: the runtime's default).
+        num_threads: intra-op threads (default 1: measured faster than 2 on this shared 2-core
+            machine, and the pipeline runs chunks in parallel; None: the runtime's default).
         batch_size: frames per forward pass.
         decode: thresholds (see :class:`DecodeConfig`).
         net: an in-memory torch RinkNet (used during training; skips the files).
@@ -248,7 +249,7 @@ class RinkNetDetector:
         self,
         model_dir: str | Path | None = None,
         backend: str = "onnxruntime",
-        num_threads: int | None = None,
+        num_threads: int | None = 1,
         batch_size: int = 4,
         decode: DecodeConfig | None = None,
         net: Any = None,
