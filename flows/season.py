@@ -125,8 +125,8 @@ def ingest_season(
     ``warehouse_dir``.
 
     Args:
-        workers: parallel chunk tasks per game (threads) — and games at once unless
-            ``game_workers`` is given.
+        workers: concurrent work on this machine: games at once (unless ``game_workers`` is
+            given) and chunk threads, split between the running games (one game gets them all).
         dask_address: run chunk tasks on this Dask scheduler (``tcp://host:8786``).
         dask_local_workers: start a ``LocalCluster`` of this many worker processes instead.
         force: re-process games that are up to date (cached chunks are still reused).
@@ -146,8 +146,11 @@ def ingest_season(
     with WarehouseLock(wh), _dask_address(dask_address, dask_local_workers) as address:
         if address:
             logger.info("chunk tasks run on Dask at %s", address)
-        game_flow = _game_flow(workers, address)
         n_parallel = max(1, min(len(games), game_workers or workers))
+        # ``workers`` is the budget of concurrent chunk tasks on this machine: split it between
+        # the games running at once (2 games × 2 chunk threads on 2 cores oversubscribe them)
+        chunk_threads = workers if address else max(1, workers // n_parallel)
+        game_flow = _game_flow(chunk_threads, address)
 
         def run_one(g: GameSpec) -> GameResult:
             return game_flow(g, wh, config, force, truth.get(g.game_id))

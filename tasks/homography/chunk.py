@@ -14,7 +14,7 @@ import numpy.typing as npt
 
 from tasks.detection.types import LandmarkDetections
 from tasks.homography.camera_fit import fit_shared_centre
-from tasks.homography.interframe import InterframeConfig, interframe
+from tasks.homography.interframe import InterframeConfig, InterframeTracker
 from tasks.homography.measure import MeasureConfig, measure_frame
 from tasks.homography.types import CameraPrior, FrameHomography, LocalisationError
 from tasks.rink import NHL, RinkTemplate
@@ -83,16 +83,18 @@ def localize_chunk(
     last_gray = None if prev_gray is None else _gray(np.asarray(prev_gray))
     first_has_prev = last_gray is not None
     prev_mask: npt.NDArray[np.generic] | None = None
+    # one tracker over the chunk: a pyramid per frame, corners tracked on (see InterframeTracker)
+    tracker = InterframeTracker(interframe_config)
+    if last_gray is not None:
+        tracker.step(last_gray)
     n = 0
     for i, gray in enumerate(frames_gray):
         if i >= len(landmarks):
             raise LocalisationError(f"localize_chunk: more frames than landmark lists ({len(landmarks)})")
         g = _gray(np.asarray(gray))
-        M = (
-            interframe(last_gray, g, prev_mask, guess=inter[-1] if inter else None, config=interframe_config)
-            if last_gray is not None
-            else None
-        )
+        if last_gray is not None and last_gray.shape != g.shape:
+            raise LocalisationError(f"localize_chunk: frame {i} is {g.shape}, the previous frame {last_gray.shape}")
+        M = tracker.step(g, prev_mask, guess=inter[-1] if inter else None)
         inter.append(M)
         last_gray = g
         prev_mask = masks[i] if masks is not None else None

@@ -33,17 +33,26 @@ class InterframeConfig:
         fb_max_px: largest forward–backward tracking disagreement kept (downscaled px).
         ransac_px: RANSAC threshold (downscaled px).
         min_spread: smallest minor/major spread ratio of the inliers (0 = all on one line).
+        keep_share: :class:`InterframeTracker` only: the previous registration's inlier corners
+            are tracked on while at least this share of ``max_corners`` survive; fewer, and
+            corners are detected afresh (``goodFeaturesToTrack`` with the mask).
+        redetect_every: :class:`InterframeTracker` only: corners are detected afresh at least
+            every this many frames (1 = every frame, as :func:`interframe`).
     """
 
     max_width_px: int = 640
-    max_corners: int = 300
+    max_corners: int = 150
     min_inliers: int = 25
     min_inlier_share: float = 0.5
     fb_max_px: float = 0.7
     ransac_px: float = 1.0
     min_spread: float = 0.08
+    keep_share: float = 0.6
+    redetect_every: int = 10
 
     def __post_init__(self) -> None:
+        if not 0 <= self.keep_share <= 1 or self.redetect_every < 1:
+            raise LocalisationError(f"InterframeConfig: need 0<=keep_share<=1, redetect_every>=1; got {self}")
         if self.max_width_px < 32 or self.max_corners < 8 or self.min_inliers < 4:
             raise LocalisationError(f"InterframeConfig: need max_width_px>=32, max_corners>=8, min_inliers>=4; got {self}")
         if not 0 < self.min_inlier_share <= 1 or self.fb_max_px <= 0 or self.ransac_px <= 0:
@@ -131,9 +140,22 @@ def interframe(
     return None
 
 
+_LK_WIN = (21, 21)
+_LK_LEVELS = 4
+
+
 def _register(a: Any, b: Any, pts: Any, Gs: Any, S: FloatArray, config: InterframeConfig) -> FloatArray | None:
     """LK tracking (optionally from a guessed motion) + RANSAC homography, full resolution."""
-    lk: dict[str, Any] = {"winSize": (21, 21), "maxLevel": 4, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    out = _register_pts(a, b, pts, Gs, S, config)
+    return None if out is None else out[0]
+
+
+def _register_pts(
+    a: Any, b: Any, pts: Any, Gs: Any, S: FloatArray, config: InterframeConfig
+) -> tuple[FloatArray, npt.NDArray[np.float32]] | None:
+    """:func:`_register`, also returning the (K, 1, 2) float32 inlier corners in image b
+    (downscaled px, forward–backward verified)."""
+    lk: dict[str, Any] = {"winSize": _LK_WIN, "maxLevel": _LK_LEVELS, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
     if Gs is None:
         nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, **lk)
     else:
@@ -158,4 +180,96 @@ def _register(a: Any, b: Any, pts: Any, Gs: Any, S: FloatArray, config: Interfra
     H = np.linalg.inv(S) @ Hs @ S
     if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-12:
         return None
-    return np.asarray(H / H[2, 2], dtype=np.float64)
+    return np.asarray(H / H[2, 2], dtype=np.float64), np.ascontiguousarray(p1[inl_b].reshape(-1, 1, 2), dtype=np.float32)
+
+
+class InterframeTracker:
+    """:func:`interframe` over a sequence, cheaper per frame (same registrations otherwise).
+
+    Each frame is downscaled once (not once per pair); the inlier corners of a registration (forward–backward verified) are tracked on into
+    the next frame instead of detecting corners afresh, which happens only when fewer than
+    ``config.keep_share × config.max_corners`` survive (or the mask now covers them),
+    every ``config.redetect_every`` frames, and after a failed registration.
+    """
+
+    def __init__(self, config: InterframeConfig = InterframeConfig()) -> None:
+        self.config = config
+        self._img: Any = None  # previous frame, downscaled (h, w) uint8
+        self._pts: npt.NDArray[np.float32] | None = None  # (K, 1, 2) corners in the previous frame
+        self._age = 0
+        self._shape: tuple[int, int] | None = None
+        self._s = 1.0
+
+    def reset(self) -> None:
+        """Forget the previous frame (e.g. across a known cut)."""
+        self._img = self._pts = None
+        self._age = 0
+
+    def step(
+        self,
+        gray: npt.NDArray[np.generic],
+        prev_mask: npt.NDArray[np.generic] | None = None,
+        *,
+        guess: npt.ArrayLike | None = None,
+    ) -> FloatArray | None:
+        """Register the previous frame to ``gray`` (then ``gray`` becomes the previous frame).
+
+        Args:
+            gray: (H, W) uint8 frame i (BGR is converted); all frames must share one size.
+            prev_mask: (H, W) static-scene mask of frame i−1, as in :func:`interframe`.
+            guess: optional (3, 3) expected motion, as in :func:`interframe`.
+        Returns:
+            (3, 3) float64 full-resolution homography frame i−1 → frame i, or None (also on
+            the first frame).
+        """
+        cfg = self.config
+        g: Any = _prepare(gray, "gray")
+        if self._shape is None:
+            self._shape = g.shape
+            self._s = min(1.0, cfg.max_width_px / g.shape[1])
+        elif g.shape != self._shape:
+            raise LocalisationError(f"InterframeTracker.step: frame size {g.shape} differs from the first frame's {self._shape}")
+        h, w = g.shape
+        s = self._s
+        if s < 1.0:
+            g = cv2.resize(g, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+        # (cv2.buildOpticalFlowPyramid's output cannot be passed back to calcOpticalFlowPyrLK
+        # through OpenCV 5.1's Python binding, so each LK call builds its pyramids itself)
+        prev_img, pts = self._img, self._pts
+        self._img, self._pts = g, None
+        if prev_img is None:
+            return None
+        m: Any = None
+        if prev_mask is not None:
+            mk = np.asarray(prev_mask)
+            if mk.shape != (h, w):
+                raise LocalisationError(f"InterframeTracker.step: mask shape {mk.shape} differs from the frame {(h, w)}")
+            m = (mk > 0).astype(np.uint8) * 255
+            if s < 1.0:
+                m = cv2.resize(m, (g.shape[1], g.shape[0]), interpolation=cv2.INTER_NEAREST)
+        if pts is not None and m is not None and len(pts):
+            xy = np.clip(np.rint(pts.reshape(-1, 2)).astype(np.intp), 0, [g.shape[1] - 1, g.shape[0] - 1])
+            pts = pts[m[xy[:, 1], xy[:, 0]] > 0]
+        S = np.diag([s, s, 1.0])
+        guesses: list[Any] = [None]
+        if guess is not None:
+            G = np.asarray(guess, dtype=np.float64)
+            if G.shape != (3, 3):
+                raise LocalisationError(f"InterframeTracker.step: guess must be 3×3, got shape {G.shape}")
+            if np.isfinite(G).all():
+                guesses.insert(0, S @ G @ np.linalg.inv(S))
+        tracked = pts is not None and len(pts) >= cfg.keep_share * cfg.max_corners and self._age < cfg.redetect_every
+        # tracked corners first (when enough survive); on failure, fresh corners as interframe()
+        for fresh in ((False, True) if tracked else (True,)):
+            if fresh:
+                pts = cv2.goodFeaturesToTrack(prev_img, cfg.max_corners, 0.01, 7, mask=m, blockSize=7)
+                self._age = 0
+            if pts is None or len(pts) < cfg.min_inliers:
+                continue
+            for Gs in guesses:
+                out = _register_pts(prev_img, g, pts, Gs, S, cfg)
+                if out is not None:
+                    self._pts = out[1]
+                    self._age += 1
+                    return out[0]
+        return None
