@@ -64,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         "tracker, redetect every frame": replace(base, redetect_every=1),
         "tracker, default (keep 0.6, K=10)": base,
         "tracker, 150 corners": replace(base, max_corners=150),
+        "tracker, LK window 15": replace(base, lk_win_px=15),
+        "tracker, LK window 11": replace(base, lk_win_px=11),
     }
     rows: dict[str, dict[str, list[float]]] = {}
     tmp = tempfile.TemporaryDirectory()

@@ -23,6 +23,7 @@ dependency on the GUI ``opencv-python`` would replace cv2 headless). Missing one
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -36,7 +37,7 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tasks.detection.types import Detections
-from tasks.tracking import PRESETS, RinkTracker, track_game
+from tasks.tracking import PRESETS, RinkTracker, TrackerConfig, track_game
 from tasks.tracking.metrics import evaluate_tracks
 from tasks.tracking.simulate import DetectionNoise, detections_from_truth, simulate_game
 
@@ -131,7 +132,8 @@ def clip_inputs_oracle(seed: int, frames: int, camera: str, noise: str, width: i
 
 
 def evaluate_clip(truth: pd.DataFrame, dets: list[Detections], feats: list[np.ndarray], H: np.ndarray,
-                  fps: float, which: list[str]) -> dict[str, dict[str, float]]:
+                  fps: float, which: list[str], ours: TrackerConfig | None = None) -> dict[str, dict[str, float]]:
+    ours = ours or PRESETS["ours"]
     res: dict[str, dict[str, float]] = {}
     for name in which:
         if name in ("sort", "bytetrack"):
@@ -144,9 +146,9 @@ def evaluate_clip(truth: pd.DataFrame, dets: list[Detections], feats: list[np.nd
         elif name == "iou_pixel":
             res[name] = evaluate_tracks(truth, run_online(RinkTracker(fps, PRESETS["iou_strongsort_pixel"]), dets, feats, H))
         elif name == "ours_online":
-            res[name] = evaluate_tracks(truth, run_online(RinkTracker(fps, PRESETS["ours"]), dets, feats, H))
+            res[name] = evaluate_tracks(truth, run_online(RinkTracker(fps, ours), dets, feats, H))
         elif name == "ours":
-            df = track_game(dets, feats, H, fps)
+            df = track_game(dets, feats, H, fps, config=ours)
             res["ours"] = evaluate_tracks(truth, df)
             res["ours_player"] = evaluate_tracks(truth, df, id_col="player_id")
     return res
@@ -220,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="render tasks.synth game clips (960x540) and use pixel appearance features")
     ap.add_argument("--detector", help="with --oracle: a person detector backend (e.g. default) "
                     "instead of perturbed truth boxes")
+    ap.add_argument("--set", default="", help="override TrackerConfig fields of ours/ours_online, "
+                    "e.g. alpha=0.3,gate_chi2=9 (tuning sweeps)")
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument("--json", type=Path, help="write all per-clip metrics here")
@@ -227,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     pd.set_option("display.width", 200)
     report: dict[str, Any] = {}
     which = args.trackers.split(",")
+    ours_cfg = dataclasses.replace(PRESETS["ours"], **{k: _number(v) for k, v in
+                                                       (kv.split("=", 1) for kv in args.set.split(",") if kv)})
     detector = None
     if args.detector:
         from tasks.detection import get_detector
@@ -243,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
                         inputs = clip_inputs_oracle(seed, args.frames, camera, noise, detector=detector)
                     else:
                         inputs = clip_inputs_simulated(seed, args.frames, camera, noise, args.per_team)
-                    groups.setdefault(key, []).append(evaluate_clip(*inputs, which))
+                    groups.setdefault(key, []).append(evaluate_clip(*inputs, which, ours_cfg))
                     print(f"  done {key} seed {seed}", file=sys.stderr, flush=True)
         for key, per_clip in groups.items():
             table = summarise(per_clip)
@@ -258,6 +264,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(report, indent=1, default=float))
     return 0
+
+
+def _number(text: str) -> float | int | str:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
 
 
 def _has_tabulate() -> bool:

@@ -171,15 +171,18 @@ def track_task(
 
 @task(name="estimate velocity", **_TASK_OPTS)
 def velocity_task(
-    tracks_path: str, series_path: str, fps: float, key: str, cache_root: str, kwargs: dict[str, Any]
+    tracks_path: str, series_path: str, fps: float, key: str, cache_root: str, kwargs: dict[str, Any],
+    image_wh: tuple[int, int] | None = None,
 ) -> str:
     fn = stages.resolve_stage("estimate_velocities")
     assert fn is not None
 
     def compute(tmp: Path) -> None:
         series = _load_series(series_path)
+        # image_wh: boxes cut by the image edge give no foot point (their bottom is not the skate)
         vel: pd.DataFrame = fn(pd.read_parquet(tracks_path), fps, H=series.H,
-                               reproj_rmse_m=series.reproj_rmse_m, **kwargs)
+                               reproj_rmse_m=series.reproj_rmse_m,
+                               image_wh=tuple(image_wh) if image_wh else None, **kwargs)
         vel.attrs = {}
         vel.to_parquet(tmp, index=False)
 
@@ -190,6 +193,7 @@ def velocity_task(
 def impacts_task(
     tracks_path: str, velocities_path: str, fps: float, rink: str, events: str | None,
     game_id: str, key: str, cache_root: str, options: dict[str, Any],
+    series_path: str | None = None,
 ) -> tuple[str, str]:
     from tasks.rink import load_rink
 
@@ -198,9 +202,11 @@ def impacts_task(
     cache = ChunkCache(Path(cache_root))
     out_a, out_b = cache.path("impacts", key, "parquet"), cache.path("player_impacts", key, "parquet")
     if not (out_a.is_file() and out_b.is_file()):
+        # H: head-anchored foot points where the near boards or a nearer body hide the skates
+        H = _load_series(series_path).H if series_path else None
         impacts, player_impacts = fn(
             pd.read_parquet(tracks_path), pd.read_parquet(velocities_path), fps, load_rink(rink),
-            upstream_events=events, game_id=game_id, **options,
+            upstream_events=events, game_id=game_id, H=H, **options,
         )
         impacts.attrs, player_impacts.attrs = {}, {}
         with atomic_path(out_b) as tmp:
@@ -338,13 +344,14 @@ def process_game(
                 kwargs["method"] = config.velocity_method
             if config.velocity_window_frames is not None:
                 kwargs["window_frames"] = config.velocity_window_frames
-            files["velocities"] = velocity_task(files["tracks"], files["stabilize"], info.fps, key["velocity"], str(p["cache"]), kwargs)
+            files["velocities"] = velocity_task(files["tracks"], files["stabilize"], info.fps, key["velocity"], str(p["cache"]), kwargs,
+                                                (info.width, info.height))
             ran.append("estimate_velocities")
         if availability["find_impacts"] == "ok" and "velocities" in files:
             files["impacts"], files["player_impacts"] = impacts_task(
                 files["tracks"], files["velocities"], info.fps, game.rink,
                 str(game.events) if game.events else None, game.game_id, key["impacts"], str(p["cache"]),
-                dict(config.impacts_options),
+                dict(config.impacts_options), files["stabilize"],
             )
             ran.append("find_impacts")
         tables = write_outputs_task(game, info, fingerprint, config, str(wh), chunk_paths, files)

@@ -38,10 +38,11 @@ class InterframeConfig:
             corners are detected afresh (``goodFeaturesToTrack`` with the mask).
         redetect_every: :class:`InterframeTracker` only: corners are detected afresh at least
             every this many frames (1 = every frame, as :func:`interframe`).
+        lk_win_px: Lucas–Kanade window side (downscaled px, odd).
     """
 
     max_width_px: int = 640
-    max_corners: int = 150
+    max_corners: int = 300
     min_inliers: int = 25
     min_inlier_share: float = 0.5
     fb_max_px: float = 0.7
@@ -49,10 +50,11 @@ class InterframeConfig:
     min_spread: float = 0.08
     keep_share: float = 0.6
     redetect_every: int = 10
+    lk_win_px: int = 21
 
     def __post_init__(self) -> None:
-        if not 0 <= self.keep_share <= 1 or self.redetect_every < 1:
-            raise LocalisationError(f"InterframeConfig: need 0<=keep_share<=1, redetect_every>=1; got {self}")
+        if not 0 <= self.keep_share <= 1 or self.redetect_every < 1 or self.lk_win_px < 5 or self.lk_win_px % 2 == 0:
+            raise LocalisationError(f"InterframeConfig: need 0<=keep_share<=1, redetect_every>=1, odd lk_win_px>=5; got {self}")
         if self.max_width_px < 32 or self.max_corners < 8 or self.min_inliers < 4:
             raise LocalisationError(f"InterframeConfig: need max_width_px>=32, max_corners>=8, min_inliers>=4; got {self}")
         if not 0 < self.min_inlier_share <= 1 or self.fb_max_px <= 0 or self.ransac_px <= 0:
@@ -140,7 +142,6 @@ def interframe(
     return None
 
 
-_LK_WIN = (21, 21)
 _LK_LEVELS = 4
 
 
@@ -155,7 +156,7 @@ def _register_pts(
 ) -> tuple[FloatArray, npt.NDArray[np.float32]] | None:
     """:func:`_register`, also returning the (K, 1, 2) float32 inlier corners in image b
     (downscaled px, forward–backward verified)."""
-    lk: dict[str, Any] = {"winSize": _LK_WIN, "maxLevel": _LK_LEVELS, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    lk: dict[str, Any] = {"winSize": (config.lk_win_px, config.lk_win_px), "maxLevel": _LK_LEVELS, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
     if Gs is None:
         nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, **lk)
     else:
