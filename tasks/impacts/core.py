@@ -83,6 +83,13 @@ class ImpactConfig:
     test then replaces the ``occlusion_iou`` rule (docs/benchmarks/velocity.md).
     ``position_bias_m``: systematic foot-point error per player near contact (default 0.4 m,
     the scale measured on the oracle's boxes; 0 trusts the positions fully).
+    ``dedupe_window_s``: a contact candidate of the same kind and the same players
+    (order-insensitive; same track ids, or same known player ids) as an upstream event within
+    this many seconds of it is the same collision and is dropped (the upstream row wins: it
+    carries the severity context); so is a candidate within this window after a kept
+    candidate of the same players (the earliest wins). ``dedupe_window_frames`` (if given)
+    sets the window in frames instead; ``dedupe_window_s=None`` disables both. Dropped rows are
+    listed in ``impacts_df.attrs['deduplicated']``.
     Defaults of the candidate thresholds were chosen on oracle game clips
     (docs/benchmarks/velocity.md).
     """
@@ -112,6 +119,8 @@ class ImpactConfig:
     head_anchor: str = "all"
     head_mode: str = "average"
     head_shrink_tol: float = 0.2
+    dedupe_window_s: float | None = 0.5
+    dedupe_window_frames: int | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.pre_window_frames, int) or self.pre_window_frames < 2:
@@ -148,6 +157,24 @@ class ImpactConfig:
             raise VelocityArgumentError("head_shrink_tol", self.head_shrink_tol, "in (0, 1)")
         if self.merge_gap_frames < 0:
             raise VelocityArgumentError("merge_gap_frames", self.merge_gap_frames, "≥ 0")
+        if self.dedupe_window_s is not None and not (
+            isinstance(self.dedupe_window_s, (int, float)) and math.isfinite(self.dedupe_window_s)
+            and self.dedupe_window_s >= 0
+        ):
+            raise VelocityArgumentError("dedupe_window_s", self.dedupe_window_s, "None or a finite number ≥ 0")
+        if self.dedupe_window_frames is not None and (
+            isinstance(self.dedupe_window_frames, bool) or not isinstance(self.dedupe_window_frames, int)
+            or self.dedupe_window_frames < 0
+        ):
+            raise VelocityArgumentError("dedupe_window_frames", self.dedupe_window_frames, "None or an integer ≥ 0")
+
+    def dedupe_frames(self, fps: float) -> int | None:
+        """The de-duplication window in frames at ``fps`` (None: de-duplication disabled)."""
+        if self.dedupe_window_s is None:
+            return None
+        if self.dedupe_window_frames is not None:
+            return self.dedupe_window_frames
+        return round(self.dedupe_window_s * fps)
 
 
 @dataclass(frozen=True)
@@ -522,6 +549,61 @@ def _track_meta(tracks: pd.DataFrame) -> pd.DataFrame:
     return meta
 
 
+def _participant_keys(row: dict[str, Any]) -> list[tuple[Any, ...]]:
+    """Order-insensitive identities of an impact's players: by track ids, and by player ids
+    when every side has one (a player whose track was split still matches)."""
+    sides = [("a", row["track_a"], row["player_a"])]
+    if row["track_b"] is not None:
+        sides.append(("b", row["track_b"], row["player_b"]))
+    keys: list[tuple[Any, ...]] = [("track", row["kind"], frozenset(str(t) for _, t, _ in sides), len(sides))]
+    if all(p is not None and not pd.isna(p) for _, _, p in sides):
+        keys.append(("player", row["kind"], frozenset(str(p) for _, _, p in sides), len(sides)))
+    return keys
+
+
+def dedupe_impacts(
+    impacts: list[dict[str, Any]], window_frames: int
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Drop contact candidates that repeat an upstream event or an earlier candidate.
+
+    A candidate is a duplicate when a row of the same ``kind`` and the same players (see
+    :func:`_participant_keys`) lies within ``window_frames`` of its ``frame``: an upstream row
+    (before or after it; the upstream row wins), else an already kept candidate (in frame
+    order, the earliest wins). Upstream rows are never dropped.
+
+    Returns:
+        (kept rows in their input order, one ``{impact_id, duplicate_of, source_of_kept,
+        frame_gap}`` per dropped candidate).
+    """
+    if window_frames < 0:
+        raise VelocityArgumentError("window_frames", window_frames, "≥ 0")
+    seen: dict[tuple[Any, ...], list[tuple[int, str, str]]] = {}
+
+    def add(row: dict[str, Any]) -> None:
+        for k in _participant_keys(row):
+            seen.setdefault(k, []).append((int(row["frame"]), str(row["impact_id"]), str(row["source"])))
+
+    for row in impacts:
+        if row["source"] != "candidate":
+            add(row)
+    drop: dict[int, dict[str, Any]] = {}
+    cands = sorted((i for i, r in enumerate(impacts) if r["source"] == "candidate"),
+                   key=lambda i: (int(impacts[i]["frame"]), str(impacts[i]["impact_id"]), i))
+    for i in cands:
+        row = impacts[i]
+        f = int(row["frame"])
+        near = [(src != "upstream", abs(f - f2), iid, src, f2) for k in _participant_keys(row)
+                for f2, iid, src in seen.get(k, []) if abs(f - f2) <= window_frames]
+        if near:
+            _, _, iid, src, f2 = min(near)  # an upstream row first, then the nearest in time
+            drop[i] = {"impact_id": str(row["impact_id"]), "duplicate_of": iid,
+                                           "source_of_kept": src, "frame_gap": f - f2}
+        else:
+            add(row)
+    kept = [r for i, r in enumerate(impacts) if i not in drop]
+    return kept, [drop[i] for i in sorted(drop)]
+
+
 def find_impacts(
     tracks: pd.DataFrame,
     velocities: pd.DataFrame,
@@ -552,7 +634,11 @@ def find_impacts(
     Returns:
         ``(impacts_df, player_impacts_df)`` with :data:`IMPACT_COLUMNS` and
         :data:`PLAYER_IMPACT_COLUMNS`; with ``on_unmatched='drop'`` the reasons for dropped
-        upstream events are in ``impacts_df.attrs['dropped_events']``.
+        upstream events are in ``impacts_df.attrs['dropped_events']``. Candidates repeating
+        an upstream event or an earlier candidate (``dedupe_window_s``, see
+        :class:`ImpactConfig`) are dropped from both tables and listed in
+        ``impacts_df.attrs['deduplicated']`` (``impact_id``, ``duplicate_of``,
+        ``source_of_kept``, ``frame_gap``).
     """
     cfg = config or ImpactConfig(**params)
     if config is not None and params:
@@ -728,6 +814,18 @@ def find_impacts(
                 "speed_ci95_mps": _Z95 * sd, "window_frames": W, "n_frames_used": p.n_frames,
                 "kind": s["kind"], "source": s["source"],
             })
+    deduplicated: list[dict[str, Any]] = []
+    window = cfg.dedupe_frames(fps)
+    if window is not None:
+        impacts, deduplicated = dedupe_impacts(impacts, window)
+        kept_ids = {r["impact_id"] for r in impacts}
+        gone = {d["impact_id"] for d in deduplicated} - kept_ids
+        players = [pr for pr in players if pr["impact_id"] not in gone]
+        if any(d["impact_id"] in kept_ids for d in deduplicated):  # a repeat with the kept row's id
+            once: dict[tuple[str, str], dict[str, Any]] = {}
+            for pr in players:
+                once.setdefault((pr["impact_id"], pr["side"]), pr)
+            players = list(once.values())
     imp = pd.DataFrame(impacts, columns=[c for c in IMPACT_COLUMNS if c != "band"])
     imp["band"] = bands_of(np.clip(imp["closing_velocity_mps"].to_numpy(dtype=float), 0, None)).astype(str)
     pim = pd.DataFrame(players, columns=[c for c in PLAYER_IMPACT_COLUMNS if c != "band"])
@@ -737,6 +835,8 @@ def find_impacts(
     for c in ("track_a", "track_b"):
         imp[c] = pd.array(imp[c].tolist(), dtype="Int64") if len(imp) else pd.array([], dtype="Int64")
     imp = imp.sort_values(["frame", "impact_id"]).reset_index(drop=True)
-    imp.attrs["dropped_events"] = dropped
     pim = pim.sort_values(["frame", "impact_id", "side"]).reset_index(drop=True)
-    return imp[list(IMPACT_COLUMNS)], pim[list(PLAYER_IMPACT_COLUMNS)]
+    imp = imp[list(IMPACT_COLUMNS)]
+    imp.attrs["dropped_events"] = dropped
+    imp.attrs["deduplicated"] = deduplicated
+    return imp, pim[list(PLAYER_IMPACT_COLUMNS)]
