@@ -59,14 +59,18 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     base = InterframeConfig()
+    before = replace(base, lk_win_px=21)  # the registration before the speed-up (21 px LK window)
     variants: dict[str, Any] = {
-        "interframe() per pair (before)": None,
-        "tracker, redetect every frame": replace(base, redetect_every=1),
-        "tracker, default (keep 0.6, K=10)": base,
-        "tracker, 150 corners": replace(base, max_corners=150),
-        "tracker, LK window 15": replace(base, lk_win_px=15),
-        "tracker, LK window 11": replace(base, lk_win_px=11),
+        "interframe() per pair, 21 px window (before)": ("pair", before),
+        "interframe() per pair, 11 px window": ("pair", base),
+        "tracker, 21 px window": ("track", before),
+        "tracker, default (11 px, keep 0.6, K=10) (after)": ("track", base),
+        "tracker, 11 px, 150 corners": ("track", replace(base, max_corners=150)),
     }
+    # localize_chunk before: a tracker that detects every frame with the 21 px window is the
+    # per-pair interframe() exactly (tests/tasks/test_homography_tracker.py checks it)
+    chunk_variants = {"localize_chunk before (truth_replay 2 px)": replace(before, redetect_every=1),
+                      "localize_chunk after (truth_replay 2 px)": base}
     rows: dict[str, dict[str, list[float]]] = {}
     tmp = tempfile.TemporaryDirectory()
     root = args.clips_dir or Path(tmp.name)
@@ -96,12 +100,12 @@ def main(argv: list[str] | None = None) -> int:
             boxes = {int(k): g[["x1", "y1", "x2", "y2"]].to_numpy(float) for k, g in truth.objects.groupby("frame")}
             masks = [static_mask(g.shape, boxes.get(i)) for i, g in enumerate(grays)]
             H_true = truth.homographies()[:n]
-            for name, vc in variants.items():
+            for name, (kind, vc) in variants.items():
                 t0 = time.perf_counter()
                 Ms: list[Any] = [None]
-                if vc is None:
+                if kind == "pair":
                     for i in range(1, n):
-                        Ms.append(interframe(grays[i - 1], grays[i], masks[i - 1], guess=Ms[-1]))
+                        Ms.append(interframe(grays[i - 1], grays[i], masks[i - 1], guess=Ms[-1], config=vc))
                 else:
                     tr = InterframeTracker(vc)
                     tr.step(grays[0])
@@ -116,17 +120,18 @@ def main(argv: list[str] | None = None) -> int:
             lm_det = get_landmark_detector("truth_replay", truth=truth, seed=seed,
                                            noise=ReplayNoise(landmark_noise_px=2.0, miss_rate=0.1, false_positives=0.3))
             lms = lm_det.detect(imgs)
-            t0 = time.perf_counter()
-            localize_chunk(grays, lms, cfg.rink, image_wh=(args.width, args.height), masks=masks)
-            rows.setdefault("localize_chunk (truth_replay 2 px)", {}).setdefault(mode, []).append(
-                (time.perf_counter() - t0) / n * 1e3)
+            for name, ic in chunk_variants.items():
+                t0 = time.perf_counter()
+                localize_chunk(grays, lms, cfg.rink, image_wh=(args.width, args.height), masks=masks, interframe_config=ic)
+                rows.setdefault(name, {}).setdefault(mode, []).append((time.perf_counter() - t0) / n * 1e3)
             print(f"done {mode} {seed}", file=sys.stderr, flush=True)
     print(f"seeds={args.seeds} frames={args.frames} size={args.width}x{args.height} cv2 threads=1")
-    print("| step | " + " | ".join(f"{m} ms/frame" for m in args.modes) + " | " +
+    dec = {m: float(np.mean(rows["decode"][m])) for m in args.modes}
+    print("| step | " + " | ".join(f"{m} ms/frame (× decode)" for m in args.modes) + " | " +
           " | ".join(f"{m} reg err med/p95 px (fails)" for m in args.modes) + " |")
     print("|---|" + "---|" * (2 * len(args.modes)))
     for name, r in rows.items():
-        t = " | ".join(f"{np.mean(r[m]):.1f}" for m in args.modes)
+        t = " | ".join(f"{np.mean(r[m]):.1f} ({np.mean(r[m]) / dec[m]:.1f}×)" for m in args.modes)
         if mode + ":err" in r:
             e = " | ".join(f"{np.median(r[m + ':err']):.2f} / {np.percentile(r[m + ':err'], 95):.2f} ({sum(r[m + ':fail'])})"
                            for m in args.modes)

@@ -4,6 +4,8 @@ The ice markings, boards, glass and crowd are static; between consecutive frames
 that pans, tilts and zooms about a fixed centre the image motion is a homography. Corners
 (``cv2.goodFeaturesToTrack``) are tracked with pyramidal Lucas–Kanade, checked forward and
 backward, and a RANSAC homography is fitted. Players are masked out by their boxes.
+:class:`InterframeTracker` does the same over a sequence, tracking the verified corners on
+from frame to frame instead of detecting them afresh every frame (what ``localize_chunk`` uses).
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ class InterframeConfig:
     min_spread: float = 0.08
     keep_share: float = 0.6
     redetect_every: int = 10
-    lk_win_px: int = 21
+    lk_win_px: int = 11
 
     def __post_init__(self) -> None:
         if not 0 <= self.keep_share <= 1 or self.redetect_every < 1 or self.lk_win_px < 5 or self.lk_win_px % 2 == 0:
@@ -185,10 +187,11 @@ def _register_pts(
 
 
 class InterframeTracker:
-    """:func:`interframe` over a sequence, cheaper per frame (same registrations otherwise).
+    """:func:`interframe` over a sequence, cheaper per frame (same checks and fit).
 
-    Each frame is downscaled once (not once per pair); the inlier corners of a registration (forward–backward verified) are tracked on into
-    the next frame instead of detecting corners afresh, which happens only when fewer than
+    Each frame is downscaled once (not once per pair); the inlier corners of a registration
+    (forward–backward verified) are tracked on into the next frame instead of detecting corners
+    afresh (``config.redetect_every=1`` gives :func:`interframe`'s results), which happens only when fewer than
     ``config.keep_share × config.max_corners`` survive (or the mask now covers them),
     every ``config.redetect_every`` frames, and after a failed registration.
     """
