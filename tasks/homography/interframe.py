@@ -89,6 +89,21 @@ def _prepare(gray: npt.NDArray[np.generic], name: str) -> npt.NDArray[np.uint8]:
     return np.ascontiguousarray(g.astype(np.uint8))
 
 
+def _scaled_mask(
+    mask: npt.ArrayLike | None, frame_hw: tuple[int, int], scaled_hw: tuple[int, int], where: str
+) -> Any:
+    """A registration mask as uint8 0/255 at the working (scaled) size, or None."""
+    if mask is None:
+        return None
+    mk = np.asarray(mask)
+    if mk.shape != frame_hw:
+        raise LocalisationError(f"{where}: mask shape {mk.shape} differs from the frame {frame_hw}")
+    m: Any = (mk > 0).astype(np.uint8) * 255
+    if scaled_hw != frame_hw:
+        m = cv2.resize(m, (scaled_hw[1], scaled_hw[0]), interpolation=cv2.INTER_NEAREST)
+    return m
+
+
 def interframe(
     prev_gray: npt.NDArray[np.generic],
     gray: npt.NDArray[np.generic],
@@ -118,14 +133,7 @@ def interframe(
         size = (round(w * s), round(h * s))
         a = cv2.resize(a, size, interpolation=cv2.INTER_AREA)
         b = cv2.resize(b, size, interpolation=cv2.INTER_AREA)
-    m: Any = None
-    if mask is not None:
-        mk = np.asarray(mask)
-        if mk.shape != (h, w):
-            raise LocalisationError(f"interframe: mask shape {mk.shape} differs from the frame {(h, w)}")
-        m = (mk > 0).astype(np.uint8) * 255
-        if s < 1.0:
-            m = cv2.resize(m, (a.shape[1], a.shape[0]), interpolation=cv2.INTER_NEAREST)
+    m = _scaled_mask(mask, (h, w), (a.shape[0], a.shape[1]), "interframe")
     pts = cv2.goodFeaturesToTrack(a, config.max_corners, 0.01, 7, mask=m, blockSize=7)
     if pts is None or len(pts) < config.min_inliers:
         return None
@@ -243,14 +251,7 @@ class InterframeTracker:
         self._img, self._pts = g, None
         if prev_img is None:
             return None
-        m: Any = None
-        if prev_mask is not None:
-            mk = np.asarray(prev_mask)
-            if mk.shape != (h, w):
-                raise LocalisationError(f"InterframeTracker.step: mask shape {mk.shape} differs from the frame {(h, w)}")
-            m = (mk > 0).astype(np.uint8) * 255
-            if s < 1.0:
-                m = cv2.resize(m, (g.shape[1], g.shape[0]), interpolation=cv2.INTER_NEAREST)
+        m = _scaled_mask(prev_mask, (h, w), (g.shape[0], g.shape[1]), "InterframeTracker.step")
         if pts is not None and m is not None and len(pts):
             xy = np.clip(np.rint(pts.reshape(-1, 2)).astype(np.intp), 0, [g.shape[1] - 1, g.shape[0] - 1])
             pts = pts[m[xy[:, 1], xy[:, 0]] > 0]
