@@ -1,0 +1,171 @@
+"""Pipeline position source for ``benchmarks/velocity.py``: the real chain from pixels.
+
+``pipeline_source(truth_dir, video, rng)`` runs, as plain Prefect-free functions (the calling
+pattern of ``benchmarks/pipeline.py``), the shipped default detector (RinkNet persons +
+landmarks) → ``localize_chunk`` (inside ``flows.stages.analyze_chunk``) → ``stabilize`` →
+``track_game`` on ``video``, and returns the tracks table, the stabilised H series and its
+reprojection RMSE as a :class:`benchmarks.velocity.ClipInput`.
+
+Identity (for scoring only; the truth never feeds the chain): the scorer looks velocities up by
+``track_id == truth object_id``.
+* study3 (one skater): the pipeline track whose rink positions are nearest the truth skater
+  over the study window (mean distance, ≥ half the window covered) gets the skater's id.
+* game clips: per frame, tracks and visible truth boxes are matched one-to-one (Hungarian on
+  IoU, pairs with IoU ≥ 0.5); a track takes the object id it matched in the majority of its
+  frames (and in ≥ half of its matched frames). Two tracks given one id keep their rows where
+  they do not overlap; on overlapping frames the track with more votes wins.
+Unmatched tracks keep their own ids offset by 1 000 000 so they never collide with truth ids.
+
+Run:  .venv/bin/python benchmarks/velocity.py --video --source benchmarks.velocity_pipeline:pipeline_source
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import linear_sum_assignment
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.velocity import ClipInput  # noqa: E402
+from tasks.errors import RinkflowError  # noqa: E402
+from tasks.synth.truth import Truth, load_truth  # noqa: E402
+
+UNMATCHED_OFFSET = 1_000_000
+
+
+class PipelineSourceError(RinkflowError):
+    """The pipeline source got an input it cannot run on."""
+
+
+def _run_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame, np.ndarray, np.ndarray, tuple[int, int]]:
+    """Tracks table, H (F, 3, 3), reproj_rmse_m (F,), (W, H) from pixels, one chunk per clip."""
+    from flows import stages
+    from flows.store import ChunkCache
+    from tasks.config import ChunkConfig, PipelineConfig
+    from tasks.video import fingerprint_video, plan_chunks, probe_video
+
+    info = probe_video(video)
+    F = info.n_frames
+    chunk_s = F / info.fps + 1.0
+    cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=chunk_s, detector=detector, detector_options={},
+                                           landmark_detector=detector, landmark_options={}))
+    fp = fingerprint_video(video, F)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-velpipe-"))
+    try:
+        cache = ChunkCache(tmp / "cache")
+        truth = str(video.with_suffix(".truth"))
+        paths = []
+        for i, c in enumerate(plan_chunks(F, info.fps, chunk_s)):
+            job = stages.ChunkJob("g", str(video), fp, c.start, c.stop, i, info.width, info.height, "nhl", truth)
+            paths.append(stages.analyze_chunk(job, cfg, cache))
+        arrays = stages.load_chunks(paths)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    stabilize, track_game = stages.resolve_stage("stabilize"), stages.resolve_stage("track_game")
+    if stabilize is None or track_game is None:
+        raise PipelineSourceError(f"stages stabilize/track_game: expected available, got {stages.stage_availability()}")
+    series = stabilize(stages.measured_from_chunks(arrays), stages.interframe_from_chunks(arrays),
+                       image_wh=(info.width, info.height))
+    dets, feats = stages.detections_from_chunks(arrays)
+    tracks = track_game(dets, feats if any(f.shape[1] for f in feats) else None, series.H, info.fps)
+    H = np.asarray(series.H, float)
+    rmse = np.asarray(series.reproj_rmse_m, float) if series.reproj_rmse_m is not None else np.full(len(H), np.nan)
+    return tracks, H, rmse, (info.width, info.height)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix (N, M) of xyxy boxes a (N, 4) and b (M, 4)."""
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return np.asarray(inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9), float)
+
+
+def _relabel(tracks: pd.DataFrame, mapping: dict[int, int], votes: dict[int, int]) -> pd.DataFrame:
+    """track_id → mapped object id (others offset); duplicates per (frame, id): most votes wins."""
+    out = tracks.copy()
+    tid = out["track_id"].to_numpy(np.int64)
+    out["_votes"] = [votes.get(int(t), -1) for t in tid]
+    out["track_id"] = [mapping.get(int(t), int(t) + UNMATCHED_OFFSET) for t in tid]
+    out["player_id"] = out["track_id"]
+    out = out.sort_values(["frame", "track_id", "_votes"], ascending=[True, True, False])
+    out = out.drop_duplicates(["frame", "track_id"], keep="first").drop(columns="_votes")
+    return out.sort_values(["track_id", "frame"]).reset_index(drop=True)
+
+
+def identity_study3(tracks: pd.DataFrame, truth: Truth) -> tuple[dict[int, int], dict[int, int]]:
+    """The track nearest (mean rink distance over the window) the truth skater → its object id."""
+    info = truth.meta["study3"]
+    sid, w0, n = int(info["skater_object_id"]), int(info["window_start_frame"]), int(info["window_frames"])
+    sk = truth.objects[truth.objects["object_id"] == sid].set_index("frame")[["x_m", "y_m"]]
+    win = tracks[(tracks["frame"] >= w0) & (tracks["frame"] <= w0 + n)]
+    best, best_d = None, np.inf
+    for t, g in win.groupby("track_id"):
+        ref = sk.reindex(g["frame"].to_numpy())
+        d = np.hypot(g["x_m"].to_numpy(float) - ref["x_m"].to_numpy(float),
+                     g["y_m"].to_numpy(float) - ref["y_m"].to_numpy(float))
+        d = d[np.isfinite(d)]
+        if len(d) >= (n + 1) / 2 and d.mean() < best_d:
+            best, best_d = int(t), float(d.mean())
+    return ({best: sid}, {best: 1}) if best is not None else ({}, {})
+
+
+def identity_game(tracks: pd.DataFrame, truth: Truth, min_iou: float = 0.5) -> tuple[dict[int, int], dict[int, int]]:
+    """Per-frame Hungarian IoU ≥ min_iou matching, then a majority vote per track."""
+    obj = truth.objects[np.isfinite(truth.objects["x1"])]
+    by_frame = dict(iter(obj.groupby("frame")))
+    counts: dict[int, dict[int, int]] = {}
+    for f, g in tracks.groupby("frame"):
+        o = by_frame.get(f)
+        if o is None or not len(g):
+            continue
+        iou = _iou(g[["x1", "y1", "x2", "y2"]].to_numpy(float), o[["x1", "y1", "x2", "y2"]].to_numpy(float))
+        r, c = linear_sum_assignment(-iou)
+        tids, oids = g["track_id"].to_numpy(np.int64), o["object_id"].to_numpy(np.int64)
+        for i, j in zip(r, c, strict=True):
+            if iou[i, j] >= min_iou:
+                d = counts.setdefault(int(tids[i]), {})
+                d[int(oids[j])] = d.get(int(oids[j]), 0) + 1
+    n_rows = tracks.groupby("track_id").size()
+    mapping, votes = {}, {}
+    for t, d in counts.items():
+        oid, k = max(d.items(), key=lambda kv: kv[1])
+        if k >= 0.5 * sum(d.values()) and k >= 0.5 * int(n_rows[t]):
+            mapping[t], votes[t] = oid, k
+    return mapping, votes
+
+
+def pipeline_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                    detector: str = "default") -> ClipInput:
+    """The chain from pixels on ``video`` (needs ``--video``); track ids mapped to truth ids.
+
+    ``rng`` is unused: the chain is deterministic (kept for the source signature).
+    """
+    if video is None or not Path(video).is_file():
+        raise PipelineSourceError(f"video: expected an mp4 file (run velocity.py with --video), got {video!r}")
+    truth = load_truth(Path(truth_dir))
+    tracks, H, rmse, wh = _run_chain(Path(video), detector)
+    if not len(tracks):
+        return ClipInput(tracks, H, rmse, wh)
+    tracks = tracks[tracks["role"] != "referee"] if "role" in tracks else tracks
+    mapping, votes = (identity_study3 if "study3" in truth.meta else identity_game)(tracks, truth)
+    rel = _relabel(tracks, mapping, votes)
+    _report(truth_dir, tracks, mapping)
+    return ClipInput(rel, H, rmse, wh)
+
+
+def _report(truth_dir: Path, tracks: pd.DataFrame, mapping: dict[Any, Any]) -> None:
+    print(f"[pipeline_source] {Path(truth_dir).name}: {tracks['track_id'].nunique()} tracks, "
+          f"{len(mapping)} mapped to truth ids", file=sys.stderr, flush=True)
