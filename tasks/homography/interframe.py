@@ -104,6 +104,18 @@ def _scaled_mask(
     return m
 
 
+def _scaled_guesses(guess: npt.ArrayLike | None, S: FloatArray, where: str) -> list[Any]:
+    """Motion guesses to try, in the working (scaled) pixel frame: the guess first, then none."""
+    guesses: list[Any] = [None]
+    if guess is not None:
+        G = np.asarray(guess, dtype=np.float64)
+        if G.shape != (3, 3):
+            raise LocalisationError(f"{where}: guess must be 3×3, got shape {G.shape}")
+        if np.isfinite(G).all():
+            guesses.insert(0, S @ G @ np.linalg.inv(S))
+    return guesses
+
+
 def interframe(
     prev_gray: npt.NDArray[np.generic],
     gray: npt.NDArray[np.generic],
@@ -138,13 +150,7 @@ def interframe(
     if pts is None or len(pts) < config.min_inliers:
         return None
     S = np.diag([s, s, 1.0])
-    guesses: list[Any] = [None]
-    if guess is not None:
-        G = np.asarray(guess, dtype=np.float64)
-        if G.shape != (3, 3):
-            raise LocalisationError(f"interframe: guess must be 3×3, got shape {G.shape}")
-        if np.isfinite(G).all():
-            guesses.insert(0, S @ G @ np.linalg.inv(S))
+    guesses = _scaled_guesses(guess, S, "interframe")
     for Gs in guesses:
         H = _register(a, b, pts, Gs, S, config)
         if H is not None:
@@ -256,13 +262,7 @@ class InterframeTracker:
             xy = np.clip(np.rint(pts.reshape(-1, 2)).astype(np.intp), 0, [g.shape[1] - 1, g.shape[0] - 1])
             pts = pts[m[xy[:, 1], xy[:, 0]] > 0]
         S = np.diag([s, s, 1.0])
-        guesses: list[Any] = [None]
-        if guess is not None:
-            G = np.asarray(guess, dtype=np.float64)
-            if G.shape != (3, 3):
-                raise LocalisationError(f"InterframeTracker.step: guess must be 3×3, got shape {G.shape}")
-            if np.isfinite(G).all():
-                guesses.insert(0, S @ G @ np.linalg.inv(S))
+        guesses = _scaled_guesses(guess, S, "InterframeTracker.step")
         tracked = pts is not None and len(pts) >= cfg.keep_share * cfg.max_corners and self._age < cfg.redetect_every
         # tracked corners first (when enough survive); on failure, fresh corners as interframe()
         for fresh in ((False, True) if tracked else (True,)):
