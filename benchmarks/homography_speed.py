@@ -3,7 +3,8 @@
 On short ``tasks.synth`` clips (H.264, decoded with cv2) it times, per frame: decoding, the
 original per-pair :func:`tasks.homography.interframe` (corners detected every frame, pyramids
 built twice per call), and :class:`tasks.homography.interframe.InterframeTracker` variants
-(pyramid once per frame; corners tracked on), plus the whole ``localize_chunk``. Accuracy of
+(pyramid once per frame; corners tracked on), plus the whole ``localize_chunk`` (with the
+camera fit's finite-difference solver and the default Levenberg–Marquardt one). Accuracy of
 each registration variant: the true inter-frame motion (from the truth homographies) vs the
 estimate, as the pixel error over a 9×5 grid of the frame, median and p95 over all frames.
 
@@ -31,6 +32,7 @@ from tasks.detection.base import get_landmark_detector  # noqa: E402
 from tasks.detection.truth_replay import ReplayNoise  # noqa: E402
 from tasks.homography import localize_chunk, static_mask  # noqa: E402
 from tasks.homography.interframe import InterframeConfig, InterframeTracker, interframe  # noqa: E402
+from tasks.homography.measure import MeasureConfig  # noqa: E402
 from tasks.synth import ClipConfig, load_truth, write_clip  # noqa: E402
 
 
@@ -69,8 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     }
     # localize_chunk before: a tracker that detects every frame with the 21 px window is the
     # per-pair interframe() exactly (tests/tasks/test_homography_tracker.py checks it)
-    chunk_variants = {"localize_chunk before (truth_replay 2 px)": replace(before, redetect_every=1),
-                      "localize_chunk after (truth_replay 2 px)": base}
+    chunk_variants = {"localize_chunk before (truth_replay 2 px)": (replace(before, redetect_every=1), "trf-2point"),
+                      "localize_chunk, finite-difference camera fit (trf-2point)": (base, "trf-2point"),
+                      "localize_chunk after (truth_replay 2 px, lm camera fit)": (base, "lm")}
     rows: dict[str, dict[str, list[float]]] = {}
     tmp = tempfile.TemporaryDirectory()
     root = args.clips_dir or Path(tmp.name)
@@ -85,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
                 paths = write_clip(cfg, d)
                 video, truth_dir = paths.video, paths.truth_dir
             truth = load_truth(truth_dir)
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             cap = cv2.VideoCapture(str(video))
             imgs = []
             while True:
@@ -95,13 +98,13 @@ def main(argv: list[str] | None = None) -> int:
                 imgs.append(img)
             cap.release()
             n = len(imgs)
-            rows.setdefault("decode", {}).setdefault(mode, []).append((time.perf_counter() - t0) / n * 1e3)
+            rows.setdefault("decode", {}).setdefault(mode, []).append((time.process_time() - t0) / n * 1e3)
             grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in imgs]
             boxes = {int(k): g[["x1", "y1", "x2", "y2"]].to_numpy(float) for k, g in truth.objects.groupby("frame")}
             masks = [static_mask(g.shape, boxes.get(i)) for i, g in enumerate(grays)]
             H_true = truth.homographies()[:n]
             for name, (kind, vc) in variants.items():
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 Ms: list[Any] = [None]
                 if kind == "pair":
                     for i in range(1, n):
@@ -111,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                     tr.step(grays[0])
                     for i in range(1, n):
                         Ms.append(tr.step(grays[i], masks[i - 1], guess=Ms[-1]))
-                dt = (time.perf_counter() - t0) / n * 1e3
+                dt = (time.process_time() - t0) / n * 1e3
                 err = _errors(Ms, H_true, args.width, args.height)
                 r = rows.setdefault(name, {})
                 r.setdefault(mode, []).append(dt)
@@ -120,12 +123,13 @@ def main(argv: list[str] | None = None) -> int:
             lm_det = get_landmark_detector("truth_replay", truth=truth, seed=seed,
                                            noise=ReplayNoise(landmark_noise_px=2.0, miss_rate=0.1, false_positives=0.3))
             lms = lm_det.detect(imgs)
-            for name, ic in chunk_variants.items():
-                t0 = time.perf_counter()
-                localize_chunk(grays, lms, cfg.rink, image_wh=(args.width, args.height), masks=masks, interframe_config=ic)
-                rows.setdefault(name, {}).setdefault(mode, []).append((time.perf_counter() - t0) / n * 1e3)
+            for name, (ic, solver) in chunk_variants.items():
+                t0 = time.process_time()
+                localize_chunk(grays, lms, cfg.rink, image_wh=(args.width, args.height), masks=masks, interframe_config=ic,
+                               measure_config=MeasureConfig(solver=solver))
+                rows.setdefault(name, {}).setdefault(mode, []).append((time.process_time() - t0) / n * 1e3)
             print(f"done {mode} {seed}", file=sys.stderr, flush=True)
-    print(f"seeds={args.seeds} frames={args.frames} size={args.width}x{args.height} cv2 threads=1")
+    print(f"seeds={args.seeds} frames={args.frames} size={args.width}x{args.height} cv2 threads=1 (CPU time of this process)")
     dec = {m: float(np.mean(rows["decode"][m])) for m in args.modes}
     print("| step | " + " | ".join(f"{m} ms/frame (× decode)" for m in args.modes) + " | " +
           " | ".join(f"{m} reg err med/p95 px (fails)" for m in args.modes) + " |")

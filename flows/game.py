@@ -21,9 +21,10 @@ import numpy as np
 import pandas as pd
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
+from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows import stages
+from flows import progress, stages
 from flows.store import ChunkCache, GameLedger, GameRecord, atomic_path, now_iso
 from rinkflow import PIPELINE_VERSION
 from tasks.config import PipelineConfig
@@ -320,6 +321,10 @@ def process_game(
     ]
     futures = analyze_chunk_task.map(jobs, config=config, cache_root=str(p["cache"]))
     try:
+        with progress.bar(len(futures), f"{game.game_id} chunks", "chunk") as chunk_bar:
+            for done in as_completed(list(futures)):
+                done.wait()
+                chunk_bar.update(1)
         chunk_paths = [f.result() for f in futures]  # resolve every future: failures surface
     except Exception as exc:
         raise GameFailedError(f"game {game.season}/{game.game_id}: chunk analysis failed: {exc}") from exc

@@ -25,7 +25,7 @@ from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows import stages
+from flows import progress, stages
 from flows.game import GameResult, process_game
 from flows.store import WarehouseLock
 from tasks.config import PipelineConfig
@@ -157,16 +157,19 @@ def ingest_season(
 
         with ThreadPoolExecutor(max_workers=n_parallel, thread_name_prefix="game") as pool:
             futures = [(g, pool.submit(contextvars.copy_context().run, run_one, g)) for g in games]
-            for g, fut in futures:
-                name = f"{g.season}/{g.game_id}"
-                try:
-                    res = fut.result()
-                except Exception as exc:  # one failed game never stops the season
-                    failed[name] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                    logger.error("game %s failed: %s", name, failed[name])
-                    continue
-                results.append(res)
-                (skipped if res.status == "skipped" else processed).append(name)
+            with progress.bar(len(futures), f"season {season or source}", "game") as game_bar:
+                for g, fut in futures:
+                    name = f"{g.season}/{g.game_id}"
+                    try:
+                        res = fut.result()
+                    except Exception as exc:  # one failed game never stops the season
+                        failed[name] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                        logger.error("game %s failed: %s", name, failed[name])
+                        continue
+                    finally:
+                        game_bar.update(1)
+                    results.append(res)
+                    (skipped if res.status == "skipped" else processed).append(name)
         if processed or not (wh / "rinkflow.duckdb").exists():
             refresh_warehouse_task(str(wh))
     report = SeasonReport(len(games), processed, skipped, failed, time.perf_counter() - t0, results)

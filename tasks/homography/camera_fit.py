@@ -55,6 +55,61 @@ def _project(p: FloatArray, xy: FloatArray, image_wh: tuple[int, int]) -> tuple[
     return uv, depth
 
 
+def _rotation_derivatives(pan: float, tilt: float, roll: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """d R / d pan, d R / d tilt, d R / d roll of :func:`_rotation` (for the analytic Jacobian)."""
+    cp, sp = math.cos(pan), math.sin(pan)
+    ct, st = math.cos(tilt), math.sin(tilt)
+    cr, sr = math.cos(roll), math.sin(roll)
+    d0x, d0y, d0z = -st * sp, -st * cp, -ct
+    d_pan = np.array(
+        [
+            [-cr * sp - sr * st * cp, -cr * cp + sr * st * sp, 0.0],
+            [sr * sp - cr * st * cp, sr * cp + cr * st * sp, 0.0],
+            [cp * ct, -sp * ct, 0.0],
+        ]
+    )
+    d_tilt = np.array(
+        [
+            [-sr * ct * sp, -sr * ct * cp, sr * st],
+            [-cr * ct * sp, -cr * ct * cp, cr * st],
+            [-sp * st, -cp * st, -ct],
+        ]
+    )
+    d_roll = np.array(
+        [
+            [-sr * cp + cr * d0x, sr * sp + cr * d0y, cr * d0z],
+            [-cr * cp - sr * d0x, cr * sp - sr * d0y, -sr * d0z],
+            [0.0, 0.0, 0.0],
+        ]
+    )
+    return d_pan, d_tilt, d_roll
+
+
+def _project_jacobian(p: FloatArray, xy: FloatArray, image_wh: tuple[int, int]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`_project`'s pixels (N, 2) and depths (N,), and the (2N, 7) derivatives of the
+    pixels (u0, v0, u1, v1, …) with respect to (x, y, z, pan, tilt, roll, log f)."""
+    R = _rotation(p[3], p[4], p[5])
+    f = math.exp(p[6])
+    pts = np.c_[xy, np.zeros(len(xy))] - p[:3]
+    cam = pts @ R.T  # (N, 3)
+    d_cam = np.empty((len(xy), 3, 7))  # d cam_i / d p_k
+    d_cam[:, :, :3] = -R[None, :, :]
+    for k, dR in enumerate(_rotation_derivatives(p[3], p[4], p[5])):
+        d_cam[:, :, 3 + k] = pts @ dR.T
+    d_cam[:, :, 6] = 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / cam[:, 2]
+        ju = f * (d_cam[:, 0, :] * inv[:, None] - (cam[:, 0] * inv * inv)[:, None] * d_cam[:, 2, :])
+        jv = f * (d_cam[:, 1, :] * inv[:, None] - (cam[:, 1] * inv * inv)[:, None] * d_cam[:, 2, :])
+        ju[:, 6] = f * cam[:, 0] * inv
+        jv[:, 6] = f * cam[:, 1] * inv
+        uv = np.stack([ju[:, 6] + image_wh[0] / 2.0, jv[:, 6] + image_wh[1] / 2.0], axis=1)
+    out = np.empty((2 * len(xy), 7))
+    out[0::2] = ju
+    out[1::2] = jv
+    return uv, cam[:, 2], out
+
+
 def generic_pose(uv: FloatArray, xy: FloatArray, rink: RinkTemplate, image_wh: tuple[int, int]) -> CameraPose:
     """A rough start: a camera behind the near boards aimed at the landmarks, with the focal
     length that matches their angular and pixel spreads."""
@@ -77,6 +132,9 @@ def generic_pose(uv: FloatArray, xy: FloatArray, rink: RinkTemplate, image_wh: t
     return CameraPose(pose.x_m, pose.y_m, pose.z_m, pan - float(du), tilt - float(dv), 0.0, pose.focal_px)
 
 
+SOLVERS = ("lm", "trf", "trf-2point")
+
+
 def fit_pose(
     uv: npt.ArrayLike,
     xy: npt.ArrayLike,
@@ -85,39 +143,79 @@ def fit_pose(
     *,
     free_centre: bool,
     scale_px: float,
+    solver: str = "lm",
 ) -> tuple[CameraPose, FloatArray, float]:
-    """Robust least-squares camera fit.
+    """Robust least-squares camera fit (Huber loss of scale ``scale_px`` on pixel residuals).
 
     Args:
         uv: (N, 2) image points; xy: (N, 2) their rink positions.
         init: starting pose (its position is kept when ``free_centre`` is False).
         scale_px: residual scale of the robust (Huber) loss.
+        solver: ``"lm"`` (default): MINPACK Levenberg–Marquardt on Huber-transformed residuals
+            ``sign(r)·sqrt(ρ(r))`` (the same objective as scipy's ``loss="huber"``) with the
+            analytic Jacobian; ``"trf"``: scipy's trust-region solver with ``loss="huber"`` and
+            the analytic Jacobian; ``"trf-2point"``: the same with finite differences (the
+            previous default, kept for ``benchmarks/camera_fit.py``). Too few residuals for
+            Levenberg–Marquardt (2N < free parameters) fall back to ``"trf"``.
     Returns:
-        the pose, (N,) pixel residuals, and the robust cost.
+        the pose, (N,) pixel residuals, and the robust cost (½ Σ ρ, as scipy reports it).
     """
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     u = np.asarray(uv, float).reshape(-1, 2)
     x = np.asarray(xy, float).reshape(-1, 2)
     p0 = np.array([init.x_m, init.y_m, init.z_m, init.pan_rad, init.tilt_rad, init.roll_rad, math.log(init.focal_px)])
     free = np.array([free_centre] * 3 + [True] * 4)
     if len(u) < 3:
         free[5] = False  # too few points to see roll: keep the level horizon
+    c = float(scale_px)
 
-    def residual(q: FloatArray) -> FloatArray:
+    def full(q: FloatArray) -> FloatArray:
         p = p0.copy()
         p[free] = q
-        proj, depth = _project(p, x, image_wh)
+        return p
+
+    def clamp(proj: FloatArray, depth: FloatArray) -> FloatArray:
         r = (proj - u).ravel()
         r[~np.isfinite(r)] = 1e4
-        bad = np.repeat(depth <= 0, 2)
-        r[bad] = 1e4
+        r[np.repeat(depth <= 0, 2)] = 1e4
         return r
 
+    def residual(q: FloatArray) -> FloatArray:
+        return clamp(*_project(full(q), x, image_wh))
+
+    def residual_and_jacobian(q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        proj, depth, J = _project_jacobian(full(q), x, image_wh)
+        J = J[:, free]
+        J[np.repeat(depth <= 0, 2)] = 0.0  # those residuals are clamped constants
+        J[~np.isfinite(J).all(axis=1)] = 0.0
+        return clamp(proj, depth), J
+
+    def jacobian(q: FloatArray) -> FloatArray:
+        return residual_and_jacobian(q)[1]
+
+    def huber_residual(q: FloatArray) -> FloatArray:
+        r = residual(q)
+        a = np.abs(r)
+        big = a > c
+        r[big] = np.sign(r[big]) * np.sqrt(2.0 * c * a[big] - c * c)
+        return r
+
+    def huber_jacobian(q: FloatArray) -> FloatArray:
+        r, J = residual_and_jacobian(q)
+        a = np.abs(r)
+        big = a > c
+        J[big] *= (c / np.sqrt(2.0 * c * a[big] - c * c))[:, None]
+        return J
+
     xs = np.array([1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 0.05])[free]
-    sol = least_squares(
-        residual, p0[free], loss="huber", f_scale=scale_px, x_scale=xs, max_nfev=60, ftol=1e-6, xtol=1e-7
-    )
-    p = p0.copy()
-    p[free] = sol.x
+    if solver == "lm" and 2 * len(u) >= int(free.sum()):
+        sol = least_squares(huber_residual, p0[free], jac=huber_jacobian, method="lm", x_scale=xs,
+                            max_nfev=60, ftol=1e-6, xtol=1e-7)
+    else:
+        sol = least_squares(residual, p0[free], jac="2-point" if solver == "trf-2point" else jacobian,
+                            loss="huber", f_scale=c, x_scale=xs, max_nfev=60, ftol=1e-6, xtol=1e-7)
+    p = full(sol.x)
     pose = CameraPose(float(p[0]), float(p[1]), float(p[2]), float(p[3]), float(p[4]), float(p[5]), float(math.exp(p[6])))
     res = residual(sol.x).reshape(-1, 2)
     return pose, np.linalg.norm(res, axis=1), float(sol.cost)

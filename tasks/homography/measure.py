@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tasks.detection.types import LandmarkDetections
-from tasks.homography.camera_fit import fit_pose, generic_pose
+from tasks.homography.camera_fit import SOLVERS, fit_pose, generic_pose
 from tasks.homography.geometry import (
     apply_h,
     apply_h_w,
@@ -53,6 +53,8 @@ class MeasureConfig:
         direct_min_inliers: with this many inliers and a homography that decomposes into a
             clean plausible camera, the camera-model refit is skipped (speed).
         identity: identity-resolution settings.
+        solver: the camera fit's solver (:data:`tasks.homography.camera_fit.SOLVERS`; ``"lm"``
+            is 2.4–4.2× faster than ``"trf-2point"`` at the same accuracy, benchmarks/camera_fit.py).
     """
 
     ransac_px: float = 6.0
@@ -65,8 +67,11 @@ class MeasureConfig:
     max_centre_move_m: float = 5.0
     direct_min_inliers: int = 15
     identity: IdentityConfig = field(default_factory=IdentityConfig)
+    solver: str = "lm"
 
     def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise LocalisationError(f"MeasureConfig: solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.min_inliers_fixed < 2 or self.free_centre_min_inliers < 4 or self.direct_min_inliers < 4:
             raise LocalisationError(
                 f"MeasureConfig: need min_inliers_fixed >= 2, free_centre_min_inliers >= 4, direct_min_inliers >= 4; got {self}"
@@ -140,16 +145,16 @@ def _fit(
             return _result(H, uv_in, xy_in, names, mask, n_landmarks, n_in, decompose(H, image_wh, xy_in.mean(axis=0)), config)
         fit = None
         if np.isfinite(params["focal_px"][0]) and params["ortho_err"][0] < 1.0:
-            fit = fit_pose(uv_in, xy_in, image_wh, decompose(H, image_wh, xy_in.mean(axis=0)), free_centre=True, scale_px=thr)
+            fit = fit_pose(uv_in, xy_in, image_wh, decompose(H, image_wh, xy_in.mean(axis=0)), free_centre=True, scale_px=thr, solver=config.solver)
         if fit is None or np.median(fit[1]) > thr:  # no or poor start: try a generic camera
-            alt = fit_pose(uv_in, xy_in, image_wh, generic_pose(uv_in, xy_in, rink, image_wh), free_centre=True, scale_px=thr)
+            alt = fit_pose(uv_in, xy_in, image_wh, generic_pose(uv_in, xy_in, rink, image_wh), free_centre=True, scale_px=thr, solver=config.solver)
             fit = alt if fit is None or alt[2] < fit[2] else fit
         camera, resid, _ = fit
         keep = resid <= 2 * thr
         if int(keep.sum()) < config.min_inliers:
             return FrameHomography.none(n_landmarks, f"camera model explains only {int(keep.sum())} landmarks")
         if not keep.all():
-            camera, resid, _ = fit_pose(uv_in[keep], xy_in[keep], image_wh, camera, free_centre=True, scale_px=thr)
+            camera, resid, _ = fit_pose(uv_in[keep], xy_in[keep], image_wh, camera, free_centre=True, scale_px=thr, solver=config.solver)
             idx = np.flatnonzero(mask)
             mask[idx[~keep]] = False
             uv_in, xy_in = uv_in[keep], xy_in[keep]
@@ -197,12 +202,12 @@ def _fit_fixed_centre(
     if k < config.min_inliers_fixed:
         return FrameHomography.none(n_landmarks, f"{k} resolved landmarks, need >= {config.min_inliers_fixed} with a known camera position")
     thr = config.ransac_px * image_wh[0] / 1280.0
-    pose, resid, _ = fit_pose(uv, xy, image_wh, pose0, free_centre=False, scale_px=thr)
+    pose, resid, _ = fit_pose(uv, xy, image_wh, pose0, free_centre=False, scale_px=thr, solver=config.solver)
     keep = resid <= 2 * thr
     if int(keep.sum()) < config.min_inliers_fixed:
         return FrameHomography.none(n_landmarks, f"camera with a known position explains only {int(keep.sum())} landmarks")
     if not keep.all():
-        pose, resid, _ = fit_pose(uv[keep], xy[keep], image_wh, pose, free_centre=False, scale_px=thr)
+        pose, resid, _ = fit_pose(uv[keep], xy[keep], image_wh, pose, free_centre=False, scale_px=thr, solver=config.solver)
     uv_in, xy_in = uv[keep], xy[keep]
     extent = float(np.ptp(uv_in, axis=0).max())
     if extent < config.min_extent_w * image_wh[0] / 2:
