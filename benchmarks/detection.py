@@ -45,11 +45,11 @@ def eval_configs(mode: str, n: int, seed0: int = 100_000, n_frames: int = 90) ->
     return out
 
 
-def render_eval(mode: str, clips: int, frames_per_clip: int) -> list[tuple[np.ndarray, Any]]:
+def render_eval(mode: str, clips: int, frames_per_clip: int, seed0: int = 100_000) -> list[tuple[np.ndarray, Any]]:
     from tasks.synth.clip import PreparedClip
 
     frames = []
-    for cfg in eval_configs(mode, clips):
+    for cfg in eval_configs(mode, clips, seed0):
         clip = PreparedClip(cfg)
         for k in np.linspace(0, cfg.n_frames - 1, frames_per_clip).round().astype(int):
             frames.append(clip.render(int(k), cfg.jpeg_quality))
@@ -99,6 +99,177 @@ def speed(model_dir: Path | None, frames: list[np.ndarray], n: int) -> dict[str,
     return out
 
 
+def truths_of(frames: list[tuple[np.ndarray, Any]]) -> list[GroundTruthBoxes]:
+    gts = []
+    for _, ft in frames:
+        boxes, cls, ign, _pts, _grp = truth_labels(ft, 1.0, 1.0)
+        gts.append(GroundTruthBoxes(Detections(boxes, np.ones(len(boxes), np.float32), cls.astype(np.int32), PERSON_CLASSES), ign))
+    return gts
+
+
+def class_accuracy(preds: list[Detections], gts: list[GroundTruthBoxes], min_score: float = 0.3) -> float:
+    """Share of boxes scoring ≥ min_score that overlap a true (not don't-care) box at IoU ≥ 0.5
+    and carry its class."""
+    from tasks.detection.postprocess import box_iou
+
+    right = total = 0
+    for p, g in zip(preds, gts, strict=True):
+        p = p[np.flatnonzero(p.score >= min_score)]
+        keep = ~g.ignore
+        if not len(p) or not keep.any():
+            continue
+        iou = box_iou(p.xyxy, g.boxes.xyxy[keep])
+        hit = iou.max(axis=1) >= 0.5
+        best = iou.argmax(axis=1)
+        right += int((p.class_id[hit] == g.boxes.class_id[keep][best[hit]]).sum())
+        total += int(hit.sum())
+    return right / max(total, 1)
+
+
+def refiner_report(
+    model_dir: Path | None, rendered: dict[str, list[tuple[np.ndarray, Any]]], threads: int, refiner_dir: Path | None = None
+) -> dict[str, Any]:
+    """Before/after the person refiner, one run: RinkNet alone vs RinkNet + refiner (decoding
+    variants), mAP per mode and class, class accuracy, and the refiner's added cost per frame."""
+    from tasks.detection.refine import RefineConfig, Refiner, apply_refinement
+
+    base = RinkNetDetector(model_dir, num_threads=threads, decode=DecodeConfig(person_threshold=0.05), refine=False)
+    ref = Refiner(refiner_dir, num_threads=threads)
+    variants: dict[str, RefineConfig | None] = {
+        "rinknet": None,
+        "refined": ref.config,
+        "refined_no_box": RefineConfig(det_power=ref.config.det_power, refine_boxes=False),
+        **{f"refined_detpow{p:g}": RefineConfig(det_power=p) for p in (0.0, 0.25, 0.5, 1.0) if p != ref.config.det_power},
+    }
+    out: dict[str, Any] = {"variants": {k: (None if v is None else str(v)) for k, v in variants.items()}, "by_mode": {}}
+    per_variant_all: dict[str, list[Detections]] = {k: [] for k in variants}
+    all_gts: list[GroundTruthBoxes] = []
+    for mode, frames in rendered.items():
+        imgs = [f for f, _ in frames]
+        gts = truths_of(frames)
+        all_gts += gts
+        dets = base.detect(imgs)
+        crops = [ref.crops(f, d) for f, d in zip(imgs, dets, strict=True)]
+        prob, delta = ref.predict(np.concatenate(crops))
+        ends = np.cumsum([len(c) for c in crops])
+        starts = ends - np.array([len(c) for c in crops])
+        res: dict[str, Any] = {}
+        for name, cfg in variants.items():
+            preds = dets if cfg is None else [
+                apply_refinement(d, prob[s:e], delta[s:e], (f.shape[1], f.shape[0]), cfg)
+                for f, d, s, e in zip(imgs, dets, starts, ends, strict=True)
+            ]
+            per_variant_all[name] += preds
+            res[name] = {"boxes": evaluate_boxes(preds, gts), "class_acc": class_accuracy(preds, gts)}
+        out["by_mode"][mode] = res
+    out["all"] = {
+        name: {"boxes": evaluate_boxes(preds, all_gts), "class_acc": class_accuracy(preds, all_gts),
+               "any_class": evaluate_boxes(preds, all_gts, class_agnostic=True)["all"]}
+        for name, preds in per_variant_all.items()
+    }
+    # speed, side by side in one run: RinkNet detect_all vs the refiner on its boxes (720p)
+    imgs = [f for frames in rendered.values() for f, _ in frames][:: max(1, sum(map(len, rendered.values())) // 24)][:24]
+    det_default = RinkNetDetector(model_dir, num_threads=threads, refine=False)
+    det_default.detect_all([f.copy() for f in imgs[:4]])
+    t = time.perf_counter()
+    d_imgs = det_default.detect_all([f.copy() for f in imgs])[0]
+    t_det = (time.perf_counter() - t) / len(imgs)
+    ref.refine(imgs[:4], d_imgs[:4])
+    t = time.perf_counter()
+    ref.refine(imgs, d_imgs)
+    t_ref = (time.perf_counter() - t) / len(imgs)
+    t = time.perf_counter()
+    n_crops = 0
+    for f, d in zip(imgs, d_imgs, strict=True):
+        n_crops += len(ref.crops(f, d))
+    t_crop = (time.perf_counter() - t) / len(imgs)
+    out["speed"] = {"frames": len(imgs), "boxes_per_frame": n_crops / len(imgs), "rinknet_ms_per_frame": 1000 * t_det,
+                    "refiner_ms_per_frame": 1000 * t_ref, "refiner_crop_ms_per_frame": 1000 * t_crop,
+                    "refiner_share_of_rinknet": t_ref / t_det}
+    return out
+
+
+def print_refiner_report(r: dict[str, Any]) -> None:
+    names = list(r["all"])
+    print("| mode | variant | mAP@0.5 | mAP@0.5:0.95 | P | R | class acc (matched, score ≥ 0.3) |")
+    print("|---|---|---|---|---|---|---|")
+    for mode, res in [*r["by_mode"].items(), ("all", r["all"])]:
+        for n in names:
+            b = res[n]["boxes"]["all"]
+            print(f"| {mode} | {n} | {b['map50']:.3f} | {b['map50_95']:.3f} | {b['precision']:.3f} | {b['recall']:.3f} | {res[n]['class_acc']:.3f} |")
+    print("\n| class (all modes) | n | " + " | ".join(f"{n} AP@0.5 / AP@.5:.95" for n in names[:2]) + " |")
+    print("|---|---|---|---|")
+    for cls in PERSON_CLASSES:
+        cells = []
+        for n in names[:2]:
+            m = r["all"][n]["boxes"].get(cls, {"map50": float("nan"), "map50_95": float("nan"), "n_true": 0})
+            cells.append(f"{m['map50']:.3f} / {m['map50_95']:.3f}")
+        print(f"| {cls} | {r['all'][names[0]]['boxes'].get(cls, {}).get('n_true', 0)} | " + " | ".join(cells) + " |")
+    print("\nany class mAP@0.5: " + ", ".join(f"{n} {r['all'][n]['any_class']['map50']:.3f}" for n in names))
+    sp = r["speed"]
+    print(f"\nspeed ({sp['frames']} frames 1280×720, {sp['boxes_per_frame']:.1f} boxes/frame at the default 0.3 threshold): "
+          f"RinkNet {sp['rinknet_ms_per_frame']:.1f} ms/frame, refiner +{sp['refiner_ms_per_frame']:.1f} ms/frame "
+          f"(of which crops {sp['refiner_crop_ms_per_frame']:.1f} ms) = {sp['refiner_share_of_rinknet']:.2f}× RinkNet")
+
+
+def landmark_variants() -> dict[str, dict[str, Any]]:
+    """Landmark decoders compared side by side (keyword arguments of RinkNetDetector)."""
+    from tasks.detection.landmark_refine import LandmarkRefineConfig
+
+    return {
+        "peak (before)": {"decode": DecodeConfig(landmark_subpixel=False), "landmark_refine": False},
+        "peak + 3x3 subpixel": {"decode": DecodeConfig(), "landmark_refine": False},
+        "subpixel + geometry pass (default)": {"decode": DecodeConfig()},
+        "subpixel + geometry pass, recovered position wins": {
+            "decode": DecodeConfig(), "landmark_refine_config": LandmarkRefineConfig(prefer_first=False)},
+        "subpixel + geometry pass, drop unexplained": {
+            "decode": DecodeConfig(), "landmark_refine_config": LandmarkRefineConfig(drop_unexplained_px=6.0)},
+    }
+
+
+def landmark_report(model_dir: Path | None, rendered: dict[str, list[tuple[np.ndarray, Any]]], threads: int) -> dict[str, Any]:
+    """Landmark recall within 3 / 5 px, precision at 3 px, median error and ms/frame of
+    ``detect_all`` per decoder variant and camera mode, one run (same frames, same model)."""
+    from tasks.rink import LANDMARK_GROUPS
+
+    out: dict[str, Any] = {}
+    for name, kw in landmark_variants().items():
+        det = RinkNetDetector(model_dir, num_threads=threads, refine=False, **kw)
+        det.detect_all([f.copy() for f, _ in next(iter(rendered.values()))[:2]])  # warm-up
+        det.reset()
+        res: dict[str, Any] = {}
+        all_p: list[Any] = []
+        all_t: list[Any] = []
+        for mode, frames in rendered.items():
+            det.reset()
+            imgs = [f.copy() for f, _ in frames]  # fresh arrays: no memo hits
+            t = time.perf_counter()
+            lms = det.detect_all(imgs)[1]
+            ms = 1000 * (time.perf_counter() - t) / len(imgs)
+            truths = []
+            for _, ft in frames:
+                *_, pts, grp = truth_labels(ft, 1.0, 1.0)
+                truths.append((pts, [LANDMARK_GROUPS[g] for g in grp]))
+            all_p += lms
+            all_t += truths
+            res[mode] = {"3px": landmark_scores(lms, truths, 3.0), "5px": landmark_scores(lms, truths, 5.0), "ms_per_frame": ms}
+        res["all"] = {"3px": landmark_scores(all_p, all_t, 3.0), "5px": landmark_scores(all_p, all_t, 5.0),
+                      "ms_per_frame": float(np.mean([res[m]["ms_per_frame"] for m in rendered]))}
+        out[name] = res
+    return out
+
+
+def print_landmark_report(r: dict[str, Any]) -> None:
+    print("| mode | decoder | landmarks ≤3 px | ≤5 px | precision@3 px | median err px | p95 err px | ms/frame (detect_all) |")
+    print("|---|---|---|---|---|---|---|---|")
+    modes = list(next(iter(r.values())))
+    for mode in modes:
+        for name, res in r.items():
+            a, b = res[mode]["3px"], res[mode]["5px"]
+            print(f"| {mode} | {name} | {a['recall']:.3f} | {b['recall']:.3f} | {a['precision']:.3f} | "
+                  f"{a['median_err_px']:.2f} | {a['p95_err_px']:.2f} | {res[mode]['ms_per_frame']:.1f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model-dir", type=Path, default=None)
@@ -110,18 +281,22 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--frames-cache", type=Path, default=None, help="pickle of the rendered held-out frames (reused)")
     ap.add_argument("--render-only", action="store_true", help="only render (and cache) the held-out frames")
+    ap.add_argument("--seed0", type=int, default=100_000, help="first clip seed (held-out: ≥ 100000; tuning: e.g. 900)")
+    ap.add_argument("--refiner", action="store_true", help="before/after the person refiner (one run) instead")
+    ap.add_argument("--refiner-dir", type=Path, default=None, help="refiner files (default: models/)")
+    ap.add_argument("--landmarks", action="store_true", help="landmark decoders side by side (one run) instead")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(args.threads)
     # mAP is computed over all boxes above 0.05 (COCO practice); landmarks at the default 0.3
-    det = None if args.render_only else RinkNetDetector(
-        args.model_dir, num_threads=args.threads, decode=DecodeConfig(person_threshold=0.05)
+    det = None if args.render_only or args.refiner or args.landmarks else RinkNetDetector(
+        args.model_dir, num_threads=args.threads, decode=DecodeConfig(person_threshold=0.05), refine=False
     )
     report: dict[str, Any] = {"by_mode": {}, "args": {k: str(v) for k, v in vars(args).items()}}
     all_frames: list[tuple[np.ndarray, Any]] = []
     rendered: dict[str, list[tuple[np.ndarray, Any]]] = {}
-    key = f"{args.clips_per_mode}x{args.frames_per_clip}"
+    key = f"{args.clips_per_mode}x{args.frames_per_clip}" + ("" if args.seed0 == 100_000 else f"@{args.seed0}")
     if args.frames_cache and args.frames_cache.is_file():
         with open(args.frames_cache, "rb") as fh:
             stored = pickle.load(fh)
@@ -129,7 +304,7 @@ def main() -> None:
     for mode in MODES:
         t = time.perf_counter()
         if mode not in rendered:
-            rendered[mode] = render_eval(mode, args.clips_per_mode, args.frames_per_clip)
+            rendered[mode] = render_eval(mode, args.clips_per_mode, args.frames_per_clip, args.seed0)
         frames = rendered[mode]
         all_frames += frames
         if det is not None:
@@ -139,6 +314,20 @@ def main() -> None:
         args.frames_cache.parent.mkdir(parents=True, exist_ok=True)
         with open(args.frames_cache, "wb") as fh:
             pickle.dump({"key": key, "frames": rendered}, fh)
+    if args.landmarks:
+        lr = landmark_report(args.model_dir, rendered, args.threads)
+        print_landmark_report(lr)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(lr, indent=2))
+        return
+    if args.refiner:
+        r = refiner_report(args.model_dir, rendered, args.threads, args.refiner_dir)
+        print_refiner_report(r)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(r, indent=2))
+        return
     if det is None:
         return
     report["all"] = accuracy(det, all_frames)

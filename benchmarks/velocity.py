@@ -136,14 +136,18 @@ def truth_foot_source(truth_dir: Path, video: Path | None, rng: np.random.Genera
 SOURCES: dict[str, Callable[..., ClipInput]] = {"truth-boxes": truth_boxes_source, "truth-foot": truth_foot_source}
 
 #: (label, estimate_velocities kwargs); the first is the published reference
+#: ("previous": bottom-centre foot point, no jump split — the defaults before issue 6's pixel work)
+_PREV: dict[str, Any] = {"foot_point": "bottom_centre", "split_jump_m": None}
 METHODS: dict[str, dict[str, Any]] = {
-    "window10 (published)": {"method": "window", "window_frames": 10, "foot_point": "bottom_centre"},
-    "savgol21": {"method": "savgol", "window_frames": 21},
+    "window10 (published)": {"method": "window", "window_frames": 10, **_PREV},
+    "savgol25 (previous)": {"method": "savgol", "window_frames": 25, **_PREV},
+    "kalman-ca (previous default)": {"method": "kalman", "model": "ca", "q": 10.0, **_PREV},
     "savgol25": {"method": "savgol", "window_frames": 25},
     "butter1.0Hz": {"method": "butter", "cutoff_hz": 1.0},
-    "kalman-cv": {"method": "kalman", "model": "cv"},
-    "kalman-ca (default)": {"method": "kalman"},
-    "kalman-ca+robust": {"method": "kalman", "foot_point": "robust"},
+    "ours, bottom-centre foot": {"method": "kalman", "foot_point": "bottom_centre"},
+    "ours, head-anchored foot": {"method": "kalman", "foot_point": "head_anchored"},
+    "ours, no jump split": {"method": "kalman", "split_jump_m": None},
+    "ours (default)": {"method": "kalman"},
 }
 
 
@@ -333,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
                     default=[9101, 9102, 9103, 9104, 9105, 9106])
     ap.add_argument("--game-cameras", type=lambda s: s.split(","), default=["fixed", "panning"])
     ap.add_argument("--game-frames", type=int, default=450)
-    ap.add_argument("--impact-method", default="kalman-ca (default)")
+    ap.add_argument("--impact-method", default="ours (default)")
     ap.add_argument("--video", action="store_true", help="also write mp4 (needed by pipeline sources)")
     ap.add_argument("--skip-study", action="store_true")
     ap.add_argument("--skip-game", action="store_true")

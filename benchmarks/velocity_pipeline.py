@@ -16,11 +16,18 @@ Identity (for scoring only; the truth never feeds the chain): the scorer looks v
   they do not overlap; on overlapping frames the track with more votes wins.
 Unmatched tracks keep their own ids offset by 1 000 000 so they never collide with truth ids.
 
+The chain's outputs (tracks, H, RMSE) are cached per clip under ``data/bench/velocity/chain/``
+keyed by the video fingerprint, the detector and a hash of the chain's code and weights
+(:func:`chain_key`), so estimator changes re-run in seconds; ``RINKFLOW_CHAIN_CACHE=off`` disables it.
+
 Run:  .venv/bin/python benchmarks/velocity.py --video --source benchmarks.velocity_pipeline:pipeline_source
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 import shutil
 import sys
 import tempfile
@@ -45,7 +52,63 @@ class PipelineSourceError(RinkflowError):
     """The pipeline source got an input it cannot run on."""
 
 
+#: where the chain's outputs are kept between benchmark runs (``RINKFLOW_CHAIN_CACHE`` overrides;
+#: set it to ``off`` to always recompute)
+CHAIN_CACHE = ROOT / "data" / "bench" / "velocity" / "chain"
+#: the chain's code and weights; any change to these gives a new cache key
+_CHAIN_SOURCES = ("models", "tasks/detection", "tasks/homography", "tasks/tracking", "tasks/landmarks",
+                  "flows/stages.py", "tasks/config.py")
+
+
+def chain_key(video: Path, detector: str) -> str:
+    """Cache key of one clip's chain run: the video's fingerprint, the detector name and a hash
+    of every file of the chain's code and weights (:data:`_CHAIN_SOURCES`)."""
+    from tasks.video import fingerprint_video, probe_video
+
+    h = hashlib.sha1(f"{fingerprint_video(video, probe_video(video).n_frames)}:{detector}".encode())
+    for rel in _CHAIN_SOURCES:
+        p = ROOT / rel
+        files = sorted(q for q in p.rglob("*") if q.is_file() and "__pycache__" not in q.parts) if p.is_dir() else [p]
+        for q in files:
+            if q.exists():
+                h.update(str(q.relative_to(ROOT)).encode())
+                h.update(q.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> Path | None:
+    env = os.environ.get("RINKFLOW_CHAIN_CACHE")
+    if env == "off":
+        return None
+    return Path(env) if env else CHAIN_CACHE
+
+
 def _run_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame, np.ndarray, np.ndarray, tuple[int, int]]:
+    """:func:`_compute_chain`, kept on disk under :func:`_cache_dir` by :func:`chain_key`."""
+    root = _cache_dir()
+    if root is None:
+        return _compute_chain(video, detector)
+    d = root / f"{video.stem}.{detector}.{chain_key(video, detector)}"
+    if (d / "done").exists():
+        wh = json.loads((d / "meta.json").read_text())["image_wh"]
+        return pd.read_parquet(d / "tracks.parquet"), np.load(d / "H.npy"), np.load(d / "rmse.npy"), (wh[0], wh[1])
+    tracks, H, rmse, wh = _compute_chain(video, detector)
+    tmp = d.with_name(d.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    t = tracks.copy()
+    t.attrs = {}
+    t.to_parquet(tmp / "tracks.parquet", index=False)
+    np.save(tmp / "H.npy", H)
+    np.save(tmp / "rmse.npy", rmse)
+    (tmp / "meta.json").write_text(json.dumps({"video": str(video), "detector": detector, "image_wh": list(wh)}))
+    (tmp / "done").write_text("")
+    shutil.rmtree(d, ignore_errors=True)
+    tmp.rename(d)
+    return tracks, H, rmse, wh
+
+
+def _compute_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame, np.ndarray, np.ndarray, tuple[int, int]]:
     """Tracks table, H (F, 3, 3), reproj_rmse_m (F,), (W, H) from pixels, one chunk per clip."""
     from flows import stages
     from flows.store import ChunkCache
@@ -147,6 +210,28 @@ def identity_game(tracks: pd.DataFrame, truth: Truth, min_iou: float = 0.5) -> t
     return mapping, votes
 
 
+def _latest_cached(video: Path, detector: str) -> tuple[pd.DataFrame, np.ndarray, np.ndarray, tuple[int, int]]:
+    """The newest finished chain-cache entry for this clip (whatever code produced it)."""
+    root = _cache_dir() or CHAIN_CACHE
+    found = sorted((d for d in root.glob(f"{video.stem}.{detector}.*") if (d / "done").exists()),
+                   key=lambda d: d.stat().st_mtime)
+    if not found:
+        raise PipelineSourceError(f"chain cache {root}: expected an entry for {video.stem}.{detector}, found none")
+    d = found[-1]
+    wh = json.loads((d / "meta.json").read_text())["image_wh"]
+    return pd.read_parquet(d / "tracks.parquet"), np.load(d / "H.npy"), np.load(d / "rmse.npy"), (wh[0], wh[1])
+
+
+def cached_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                  detector: str = "default") -> ClipInput:
+    """As :func:`pipeline_source` but never runs the chain: it reads the newest cached chain
+    output for the clip (``RINKFLOW_CHAIN_CACHE``), e.g. one computed from a frozen commit while
+    the chain's code is being edited (docs/benchmarks/velocity.md says which)."""
+    if video is None:
+        raise PipelineSourceError("video: expected the clip's mp4 path (run velocity.py with --video), got None")
+    return _identify(truth_dir, *_latest_cached(Path(video), detector))
+
+
 def pipeline_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
                     detector: str = "default") -> ClipInput:
     """The chain from pixels on ``video`` (needs ``--video``); track ids mapped to truth ids.
@@ -155,8 +240,12 @@ def pipeline_source(truth_dir: Path, video: Path | None, rng: np.random.Generato
     """
     if video is None or not Path(video).is_file():
         raise PipelineSourceError(f"video: expected an mp4 file (run velocity.py with --video), got {video!r}")
+    return _identify(truth_dir, *_run_chain(Path(video), detector))
+
+
+def _identify(truth_dir: Path, tracks: pd.DataFrame, H: np.ndarray, rmse: np.ndarray, wh: tuple[int, int]) -> ClipInput:
+    """Track ids mapped to truth object ids (scoring only); referees dropped."""
     truth = load_truth(Path(truth_dir))
-    tracks, H, rmse, wh = _run_chain(Path(video), detector)
     if not len(tracks):
         return ClipInput(tracks, H, rmse, wh)
     tracks = tracks[tracks["role"] != "referee"] if "role" in tracks else tracks

@@ -5,6 +5,8 @@ from __future__ import annotations
 import shlex
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
 import typer
@@ -14,8 +16,13 @@ _EPILOG = (
     "  rinkflow train --out models --clips 96 --frames-per-clip 10 --steps 3000\n\n"
     "Renders the training frames once to --cache (reused when the render settings match), trains, "
     "and writes OUT/rinknet.safetensors, OUT/rinknet.onnx and OUT/rinknet.json (config, sha256 "
-    "checksums, training command and losses). Prints the manifest path on stdout."
+    "checksums, training command and losses). Prints the manifest path on stdout.\n\n"
+    "The second-stage person refiner (crops of the full-resolution frame around each RinkNet box; "
+    "~20 min on 2 CPU cores, after RinkNet, since it learns RinkNet's own errors):\n\n"
+    "  rinkflow train --stage refiner --out models --threads 1\n\n"
+    "writes OUT/refiner.safetensors, OUT/refiner.onnx and OUT/refiner.json. --stage all trains both."
 )
+STAGES = ("rinknet", "refiner", "all")
 
 
 def register(app: typer.Typer) -> None:
@@ -35,34 +42,125 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Training seed (sampling, augmentation, init)."),
         threads: int = typer.Option(2, "--threads", help="torch threads."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress messages."),
+        stage: str = typer.Option("rinknet", "--stage", help="What to train: rinknet, refiner or all."),
+        refiner_cache: Path = typer.Option(
+            Path("warehouse/cache/refiner_train.npz"), "--refiner-cache", help="Refiner training crops (.npz)."
+        ),
+        refiner_clips: int = typer.Option(80, "--refiner-clips", help="Oracle clips rendered for the refiner."),
+        refiner_frames_per_clip: int = typer.Option(10, "--refiner-frames-per-clip", help="Frames per refiner clip."),
+        refiner_seed0: int = typer.Option(
+            501, "--refiner-seed0", help="First refiner clip seed (clips RinkNet never saw; held-out uses ≥ 100000)."
+        ),
+        refiner_steps: int = typer.Option(4000, "--refiner-steps", help="Refiner optimiser steps."),
+        refiner_batch_size: int = typer.Option(128, "--refiner-batch-size", help="Crops per refiner step."),
+        refiner_minutes: float = typer.Option(12.0, "--refiner-minutes", help="Stop refiner training after this long."),
+        refiner_class_balance: float = typer.Option(
+            0.5, "--refiner-class-balance", help="Sampling weight ∝ class count^−this (0: none, 1: fully balanced)."
+        ),
+        refiner_det_threshold: float = typer.Option(
+            0.05, "--refiner-det-threshold", help="RinkNet score threshold of the detections the refiner learns from."
+        ),
     ) -> None:
-        """Train RinkNet (persons + landmarks, one network) on frames rendered by the oracle."""
-        from tasks.detection.rinknet_model import RinkNet, RinkNetConfig
-        from tasks.detection.training import TrainConfig, build_cache, save_model
-        from tasks.detection.training import train as fit
+        """Train RinkNet (persons + landmarks, one network) and/or its person refiner on frames
+        rendered by the oracle."""
+        if stage not in STAGES:
+            typer.echo(f"error: invalid --stage={stage!r}; allowed: {', '.join(STAGES)}", err=True)
+            raise typer.Exit(2)
+        t_start = time.perf_counter()
 
-        t0 = time.perf_counter()
-
-        def say(msg: str) -> None:
+        def say_r(msg: str) -> None:
             if not quiet:
-                typer.echo(f"[{time.perf_counter() - t0:7.0f}s] {msg}", err=True)
+                typer.echo(f"[{time.perf_counter() - t_start:7.0f}s] {msg}", err=True)
 
-        net_cfg = RinkNetConfig()
-        data = build_cache(cache, clips, frames_per_clip, (net_cfg.input_w, net_cfg.input_h), seed0, say)
-        render_s = time.perf_counter() - t0
-        say(f"training set: {len(data)} frames")
-        cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, max_minutes=max_minutes, seed=seed, num_threads=threads)
-        out.mkdir(parents=True, exist_ok=True)
-        net, log = fit(data, cfg, net=RinkNet(net_cfg), progress=say, checkpoint=cache.with_suffix(".ckpt.safetensors"), checkpoint_every=100)
-        info = {
-            "training": {
-                "command": "rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
-                "render_minutes": render_s / 60,
-                "data": {"clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "frames": len(data)},
-                **{k: v for k, v in log.items() if k != "history"},
-                "final_losses": log["history"][-1] if log["history"] else {},
-            }
+        if stage in ("rinknet", "all"):
+            _train_rinknet(out, cache, clips, frames_per_clip, seed0, steps, batch_size, lr, max_minutes, seed, threads, quiet)
+        if stage in ("refiner", "all"):
+            _train_refiner(out, refiner_cache, refiner_clips, refiner_frames_per_clip, refiner_seed0, refiner_steps,
+                           refiner_batch_size, refiner_minutes, seed, threads, refiner_det_threshold, say_r,
+                           refiner_class_balance)
+            typer.echo(str(out / "refiner.json"))
+
+
+def _train_refiner(
+    out: Path, cache: Path, clips: int, frames_per_clip: int, seed0: int, steps: int, batch_size: int,
+    max_minutes: float, seed: int, threads: int, det_threshold: float, say: Callable[[str], None],
+    class_balance: float = 0.5,
+) -> None:
+    """Refiner stage: crops from RinkNet's detections (the weights in ``out``, else the shipped
+    ones) on freshly rendered full-resolution frames, then training and export."""
+    import torch
+
+    from tasks.detection.refine_model import PersonRefiner, RefinerConfig
+    from tasks.detection.rinknet import MODELS_DIR, DecodeConfig, RinkNetDetector, load_manifest
+    from tasks.detection.training import (
+        RefinerDataConfig,
+        RefinerTrainConfig,
+        build_refiner_cache,
+        save_refiner,
+        train_refiner,
+    )
+
+    t0 = time.perf_counter()
+    torch.set_num_threads(threads)
+    rinknet_dir = out if (out / "rinknet.json").is_file() else MODELS_DIR
+    data_cfg = RefinerDataConfig(det_threshold=det_threshold)
+    detector = RinkNetDetector(
+        rinknet_dir, num_threads=threads, refine=False, decode=DecodeConfig(person_threshold=det_threshold)
+    )
+    rcfg = RefinerConfig()
+    data = build_refiner_cache(cache, clips, frames_per_clip, seed0, rcfg, detector, data_cfg, say)
+    render_s = time.perf_counter() - t0
+    say(f"refiner training set: {len(data)} crops from {data.info.get('frames')} frames")
+    cfg = RefinerTrainConfig(steps=steps, batch_size=batch_size, max_minutes=max_minutes, seed=seed, num_threads=threads,
+                             class_balance=class_balance)
+    net, log = train_refiner(data, cfg, net=PersonRefiner(rcfg), progress=say)
+    info = {
+        "rinknet_sha256": load_manifest(rinknet_dir)["sha256"],
+        "decode": {"det_power": 0.5, "keep_threshold": 0.05, "refine_boxes": True},
+        "training": {
+            "command": "rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
+            "data_minutes": render_s / 60,
+            "data": {"clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0,
+                     "frames": data.info.get("frames"), "crops": len(data), "data_config": asdict(data_cfg)},
+            **{k: v for k, v in log.items() if k != "history"},
+            "final_losses": log["history"][-1] if log["history"] else {},
+        },
+    }
+    save_refiner(net, out, info)
+    say(f"wrote the refiner to {out} in {(time.perf_counter() - t0) / 60:.1f} min")
+
+
+def _train_rinknet(
+    out: Path, cache: Path, clips: int, frames_per_clip: int, seed0: int, steps: int, batch_size: int, lr: float,
+    max_minutes: float, seed: int, threads: int, quiet: bool,
+) -> None:
+    """RinkNet stage (persons + landmarks)."""
+    from tasks.detection.rinknet_model import RinkNet, RinkNetConfig
+    from tasks.detection.training import TrainConfig, build_cache, save_model
+    from tasks.detection.training import train as fit
+
+    t0 = time.perf_counter()
+
+    def say(msg: str) -> None:
+        if not quiet:
+            typer.echo(f"[{time.perf_counter() - t0:7.0f}s] {msg}", err=True)
+
+    net_cfg = RinkNetConfig()
+    data = build_cache(cache, clips, frames_per_clip, (net_cfg.input_w, net_cfg.input_h), seed0, say)
+    render_s = time.perf_counter() - t0
+    say(f"training set: {len(data)} frames")
+    cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, max_minutes=max_minutes, seed=seed, num_threads=threads)
+    out.mkdir(parents=True, exist_ok=True)
+    net, log = fit(data, cfg, net=RinkNet(net_cfg), progress=say, checkpoint=cache.with_suffix(".ckpt.safetensors"), checkpoint_every=100)
+    info = {
+        "training": {
+            "command": "rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
+            "render_minutes": render_s / 60,
+            "data": {"clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "frames": len(data)},
+            **{k: v for k, v in log.items() if k != "history"},
+            "final_losses": log["history"][-1] if log["history"] else {},
         }
-        save_model(net, out, info)
-        say(f"wrote {out} in {(time.perf_counter() - t0) / 60:.1f} min")
-        typer.echo(str(out / "rinknet.json"))
+    }
+    save_model(net, out, info)
+    say(f"wrote {out} in {(time.perf_counter() - t0) / 60:.1f} min")
+    typer.echo(str(out / "rinknet.json"))

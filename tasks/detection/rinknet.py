@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tasks.detection.base import Frame, validate_frames
+from tasks.detection.landmark_refine import LandmarkRefineConfig
 from tasks.detection.postprocess import PostprocessConfig, postprocess
 from tasks.detection.types import PERSON_CLASSES, Detections, LandmarkDetections
 from tasks.errors import InvalidArgumentError, ModelError
@@ -36,6 +37,8 @@ WEIGHTS_NAME = "rinknet.safetensors"
 ONNX_NAME = "rinknet.onnx"
 STRIDE = 4
 BACKENDS = ("onnxruntime", "torch", "cv2")
+#: extra runner output: landmark heat before the peak mask (see _with_raw_landmark_heat)
+RAW_LANDMARK_OUTPUT = "landmark_heat_raw"
 
 RawOutputs = tuple[npt.NDArray[np.float32], ...]
 
@@ -110,7 +113,8 @@ class _OrtRunner:
             so.intra_op_num_threads = num_threads
             so.inter_op_num_threads = 1
         try:
-            self.session = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+            model = _with_raw_landmark_heat(onnx_path)
+            self.session = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
         except Exception as exc:
             raise ModelError(f"model file {onnx_path}: onnxruntime cannot load it ({exc})") from exc
         self.input_name = self.session.get_inputs()[0].name
@@ -118,6 +122,28 @@ class _OrtRunner:
     def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs:
         outs = self.session.run(None, {self.input_name: batch})
         return tuple(np.asarray(o, dtype=np.float32) for o in outs)
+
+
+def _with_raw_landmark_heat(onnx_path: Path) -> bytes:
+    """The ONNX graph of ``onnx_path`` with one more output: the landmark heat before its
+    peak mask (the ``Sigmoid`` input of the ``Mul`` that produces ``landmark_heat``). Same weights,
+    same four outputs first; the file itself is not changed (its checksum stays valid)."""
+    import onnx
+
+    model = onnx.load(str(onnx_path))
+    graph = model.graph
+    if any(o.name == RAW_LANDMARK_OUTPUT for o in graph.output):
+        return bytes(model.SerializeToString())
+    mul = [n for n in graph.node if "landmark_heat" in n.output and n.op_type == "Mul"]
+    if len(mul) != 1:
+        raise ModelError(f"model file {onnx_path}: expected one Mul node producing landmark_heat, found {len(mul)}")
+    producer = {out: n.op_type for n in graph.node for out in n.output}
+    raw = [i for i in mul[0].input if producer.get(i) == "Sigmoid"]
+    if len(raw) != 1:
+        raise ModelError(f"model file {onnx_path}: landmark_heat is not a Sigmoid times its peak mask (inputs {list(mul[0].input)})")
+    graph.node.append(onnx.helper.make_node("Identity", raw, [RAW_LANDMARK_OUTPUT]))
+    graph.output.append(onnx.helper.make_tensor_value_info(RAW_LANDMARK_OUTPUT, onnx.TensorProto.FLOAT, None))
+    return bytes(model.SerializeToString())
 
 
 class _CvDnnRunner:
@@ -146,11 +172,19 @@ class _TorchRunner:
             torch.set_num_threads(num_threads)
         self.torch = torch
         self.graph = RinkNetExport(net).eval()
+        self._n_landmark = int(net.config.n_landmark)
 
     def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs:
-        with self.torch.inference_mode():
-            outs = self.graph(self.torch.from_numpy(np.ascontiguousarray(batch)))
-        return tuple(o.numpy().astype(np.float32) for o in outs)
+        captured: list[Any] = []
+        # the landmark heat before peak masking (5th output, as the onnxruntime runner gives)
+        hook = self.graph.net.register_forward_hook(lambda _m, _i, out: captured.append(out[1]))
+        try:
+            with self.torch.inference_mode():
+                outs = self.graph(self.torch.from_numpy(np.ascontiguousarray(batch)))
+                raw = self.torch.sigmoid(captured[0][:, : self._n_landmark])
+        finally:
+            hook.remove()
+        return (*(o.numpy().astype(np.float32) for o in outs), raw.numpy().astype(np.float32))
 
 
 @dataclass(frozen=True)
@@ -161,6 +195,10 @@ class DecodeConfig:
     landmark_threshold: float = 0.3
     max_landmarks: int = 200
     post: PostprocessConfig = field(default_factory=lambda: PostprocessConfig(score_threshold=0.0))
+    #: landmark position = heat²-weighted mean of the decoded positions of the 3×3 cells
+    #: around the peak (needs the heat before peak masking; measured better in zoomed views,
+    #: docs/benchmarks/detection.md "Landmarks"); False: the peak cell's own offset only
+    landmark_subpixel: bool = True
 
     def __post_init__(self) -> None:
         for name in ("person_threshold", "landmark_threshold"):
@@ -190,10 +228,18 @@ def decode_persons(
 
 
 def decode_landmarks(
-    heat: npt.NDArray[np.float32], reg: npt.NDArray[np.float32], sx: float, sy: float, cfg: DecodeConfig
+    heat: npt.NDArray[np.float32],
+    reg: npt.NDArray[np.float32],
+    sx: float,
+    sy: float,
+    cfg: DecodeConfig,
+    raw: npt.NDArray[np.float32] | None = None,
 ) -> LandmarkDetections:
     """One frame: peak-masked heat (G, h, w), reg (2, h, w) → points in original pixels.
 
+    ``raw``: (G, h, w) the heat before peak masking; with it (and ``cfg.landmark_subpixel``)
+    a point is the heat²-weighted mean of the decoded positions (cell + offset) of the 3×3
+    cells around its peak, else the peak cell's own decoded position.
     Continuous pixel coordinates (pixel c spans [c, c+1), the oracle's convention)."""
     g, iy, ix = np.nonzero(heat > cfg.landmark_threshold)
     if len(g) == 0:
@@ -201,8 +247,24 @@ def decode_landmarks(
     score = heat[g, iy, ix]
     order = np.argsort(-score, kind="stable")[: cfg.max_landmarks]
     g, iy, ix, score = g[order], iy[order], ix[order], score[order]
-    u = (ix + reg[0, iy, ix]) * STRIDE / sx
-    v = (iy + reg[1, iy, ix]) * STRIDE / sy
+    if raw is not None and cfg.landmark_subpixel:
+        if raw.shape != heat.shape:
+            raise InvalidArgumentError("raw", raw.shape, f"the heat's shape {heat.shape}")
+        h, w = heat.shape[1:]
+        d = np.arange(-1, 2)
+        oy, ox = (a.reshape(-1) for a in np.meshgrid(d, d, indexing="ij"))
+        cy, cx = iy[:, None] + oy[None, :], ix[:, None] + ox[None, :]  # (N, 9)
+        inside = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+        cyc, cxc = np.clip(cy, 0, h - 1), np.clip(cx, 0, w - 1)
+        wgt = np.where(inside, raw[g[:, None], cyc, cxc], 0.0) ** 2
+        wsum = wgt.sum(axis=1)
+        wgt[wsum <= 0, 4] = 1.0  # (cannot happen with a positive peak; keeps the peak's own offset)
+        wgt /= wgt.sum(axis=1, keepdims=True)
+        u = ((cxc + reg[0, cyc, cxc]) * wgt).sum(axis=1) * STRIDE / sx
+        v = ((cyc + reg[1, cyc, cxc]) * wgt).sum(axis=1) * STRIDE / sy
+    else:
+        u = (ix + reg[0, iy, ix]) * STRIDE / sx
+        v = (iy + reg[1, iy, ix]) * STRIDE / sy
     groups = np.asarray(LANDMARK_GROUPS)[g]
     return LandmarkDetections(np.stack([u, v], axis=1), score, groups)
 
@@ -243,6 +305,11 @@ class RinkNetDetector:
         scales: input scales run per frame; ``(1.0, 0.5)`` adds a half-size pass that finds
             the large players of zoomed-in views (+25 % compute; see docs/benchmarks/detection.md).
         scale_switch_px: box height (network-input px) from which the reduced pass is trusted.
+        refine: run the person refiner (:mod:`tasks.detection.refine`) on every person box
+            (default; ``False``: RinkNet's own classes and boxes).
+        refiner_dir: folder with ``refiner.json`` (default: ``model_dir`` when it holds one,
+            else the shipped ``models/``); a missing or corrupt file raises :class:`ModelError`.
+        refine_config: :class:`~tasks.detection.refine.RefineConfig` (default: the manifest's).
     """
 
     def __init__(
@@ -255,6 +322,11 @@ class RinkNetDetector:
         net: Any = None,
         scales: Sequence[float] = (1.0,),
         scale_switch_px: float = 64.0,
+        refine: bool = True,
+        refiner_dir: str | Path | None = None,
+        refine_config: Any = None,
+        landmark_refine: bool = True,
+        landmark_refine_config: LandmarkRefineConfig | None = None,
     ) -> None:
         if backend not in BACKENDS:
             raise InvalidArgumentError("backend", backend, ", ".join(BACKENDS))
@@ -275,6 +347,23 @@ class RinkNetDetector:
             d = Path(model_dir) if model_dir is not None else MODELS_DIR
             self.runner, manifest = _load_runner(d, backend, num_threads)
             self.input_wh = (int(manifest["config"]["input_w"]), int(manifest["config"]["input_h"]))
+        # geometry-guided second landmark pass (tasks.detection.landmark_refine); the camera
+        # fitted on one frame is the identity prior of the next (verified by measure_frame)
+        self.landmark_refine = LandmarkRefineConfig() if landmark_refine_config is None else landmark_refine_config
+        self.landmark_refine_enabled = bool(landmark_refine)
+        self._lm_prev_H: npt.NDArray[np.float64] | None = None
+        self._lm_misses = 0  # frames since the last fit (cold starts are rationed after one)
+        # second stage (tasks.detection.refine): re-classify / tighten each person box from a
+        # full-resolution crop; its files come from refiner_dir, else model_dir when that holds
+        # a refiner.json, else the shipped models/
+        self.refiner: Any = None
+        if refine:
+            from tasks.detection.refine import REFINER_MANIFEST, Refiner
+
+            if refiner_dir is None:
+                own = Path(model_dir) / REFINER_MANIFEST if model_dir is not None else None
+                refiner_dir = own.parent if own is not None and own.is_file() else MODELS_DIR
+            self.refiner = Refiner(refiner_dir, num_threads=num_threads, config=refine_config)
 
     def preprocess(
         self, frames: Sequence[Frame], input_wh: tuple[int, int] | None = None
@@ -298,12 +387,16 @@ class RinkNetDetector:
         frames = validate_frames(frames)
         key = (
             self.decode,
+            self.landmark_refine if self.landmark_refine_enabled else None,
+            None if self.refiner is None else (id(self.refiner.runner), self.refiner.config),
             tuple((id(f), f.shape, hashlib.blake2b(f[::47, ::53].tobytes(), digest_size=8).digest()) for f in frames),
         )
         memo = _MEMO.get(id(self.runner))
         if memo is not None and memo[0] == key:
             return list(memo[1]), list(memo[2])
         persons, lms = self._run(frames)
+        if self.refiner is not None:
+            persons = self.refiner.refine(frames, persons)
         _MEMO[id(self.runner)] = (key, persons, lms)
         return list(persons), list(lms)
 
@@ -317,10 +410,16 @@ class RinkNetDetector:
             for scale in self.scales:
                 wh = (W, H) if scale == 1.0 else (max(32, round(W * scale / 32) * 32), max(32, round(H * scale / 32) * 32))
                 batch, factors = self.preprocess(chunk, wh)
-                ph, pr, lh, lr = self.runner(batch)
+                outs = self.runner(batch)
+                ph, pr, lh, lr = outs[:4]
+                lraw = outs[4] if len(outs) > 4 else None  # cv2.dnn: no pre-mask heat
                 per_scale.append(
                     [
-                        (decode_persons(ph[j], pr[j], sx, sy, self.decode), decode_landmarks(lh[j], lr[j], sx, sy, self.decode), sy)
+                        (
+                            decode_persons(ph[j], pr[j], sx, sy, self.decode),
+                            self._landmarks(chunk[j], lh[j], lr[j], None if lraw is None else lraw[j], sx, sy, scale == 1.0),
+                            sy,
+                        )
                         for j, (sx, sy) in enumerate(factors)
                     ]
                 )
@@ -333,6 +432,40 @@ class RinkNetDetector:
                     persons.append(p)
                     lms.append(lm)
         return persons, lms
+
+    def _landmarks(
+        self,
+        frame: Frame,
+        heat: npt.NDArray[np.float32],
+        reg: npt.NDArray[np.float32],
+        raw: npt.NDArray[np.float32] | None,
+        sx: float,
+        sy: float,
+        full_scale: bool,
+    ) -> LandmarkDetections:
+        """One frame's landmarks: the peak decode, then (full-scale pass, when enabled) the
+        geometry-guided second pass on the heat before peak masking (or the masked heat
+        where the runtime gives no other)."""
+        first = decode_landmarks(heat, reg, sx, sy, self.decode, raw)
+        if not (self.landmark_refine_enabled and full_scale):
+            return first
+        from tasks.detection.landmark_refine import refine_landmarks
+
+        if self._lm_prev_H is None and self._lm_misses % self.landmark_refine.cold_start_every:
+            self._lm_misses += 1
+            return first
+        res = refine_landmarks(
+            first, heat if raw is None else raw, reg, (sx, sy), (frame.shape[1], frame.shape[0]),
+            prev_H=self._lm_prev_H, stride=STRIDE, config=self.landmark_refine,
+        )
+        self._lm_prev_H = res.fit.H
+        self._lm_misses = 0 if res.fit.H is not None else self._lm_misses + 1
+        return res.detections
+
+    def reset(self) -> None:
+        """Forget the camera carried from the last frame (call between unrelated videos)."""
+        self._lm_prev_H = None
+        self._lm_misses = 0
 
     def detect(self, frames: Sequence[Frame]) -> list[Detections]:
         return self.detect_all(frames)[0]

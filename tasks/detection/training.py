@@ -450,3 +450,419 @@ def model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
     if figures_md:
         lines += ["", "## Measured (held-out oracle clips)", "", figures_md]
     return "\n".join(lines) + "\n"
+
+
+# --- person refiner (second stage, tasks.detection.refine) -----------------------------------
+
+#: refiner crop sources: jittered truth box, the shipped RinkNet's own detection, random background
+REFINER_SOURCES = ("truth_jitter", "detection", "random_background")
+
+
+@dataclass(frozen=True)
+class RefinerDataConfig:
+    """How refiner training crops are drawn from each rendered frame.
+
+    Attributes:
+        jitters: jittered copies of each true (not "don't care") box; ``goalie_jitters`` for goalies.
+        shift_sigma, scale_sigma: centre shift (share of the box size) and log-size jitter,
+            mimicking RinkNet's localisation errors.
+        pos_iou / neg_iou: a detection with IoU ≥ pos_iou to a true box takes its class and edges;
+            below neg_iou to every box (don't-care ones included) it is background; in between skipped.
+        max_background_dets: background detections kept per frame (highest scores first).
+        random_background: random person-sized background boxes per frame.
+        det_threshold: RinkNet score threshold for the detections used.
+    """
+
+    jitters: int = 2
+    goalie_jitters: int = 8
+    shift_sigma: float = 0.07
+    scale_sigma: float = 0.12
+    pos_iou: float = 0.45
+    neg_iou: float = 0.25
+    max_background_dets: int = 12
+    random_background: int = 3
+    det_threshold: float = 0.05
+
+
+@dataclass
+class RefinerData:
+    """Refiner training crops: crops (N, h, w, 3) uint8, label (N,) int64 (``C`` = background),
+    target (N, 4) float32 edge deltas (:func:`tasks.detection.refine.box_deltas`), source (N,) int64
+    index into :data:`REFINER_SOURCES`, frame (N,) int64 index of the source frame."""
+
+    crops: npt.NDArray[np.uint8]
+    label: npt.NDArray[np.int64]
+    target: npt.NDArray[np.float32]
+    source: npt.NDArray[np.int64]
+    frame: npt.NDArray[np.int64]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.label)
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".partial.npz")
+        np.savez(tmp, crops=self.crops, label=self.label, target=self.target, source=self.source,
+                 frame=self.frame, info=np.array(json.dumps(self.info)))
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> RefinerData:
+        try:
+            z = np.load(path)
+            return cls(z["crops"], z["label"], z["target"], z["source"], z["frame"], json.loads(str(z["info"])))
+        except (OSError, KeyError, ValueError) as exc:
+            raise ModelError(f"refiner training cache {path}: unreadable ({exc})") from exc
+
+
+def _jitter_boxes(xyxy: npt.NDArray[np.float64], n: int, cfg: RefinerDataConfig, rng: np.random.Generator) -> npt.NDArray[np.float64]:
+    """n jittered copies (len(xyxy)·n, 4) of boxes (N, 4), in the order box0×n, box1×n, …"""
+    b = np.repeat(xyxy, n, axis=0)
+    w, h = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
+    cx = (b[:, 0] + b[:, 2]) / 2 + rng.normal(0, cfg.shift_sigma, len(b)) * w
+    cy = (b[:, 1] + b[:, 3]) / 2 + rng.normal(0, cfg.shift_sigma, len(b)) * h
+    w = w * np.exp(rng.normal(0, cfg.scale_sigma, len(b)))
+    h = h * np.exp(rng.normal(0, cfg.scale_sigma, len(b)))
+    return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
+
+
+def refiner_frame_samples(
+    frame: npt.NDArray[np.uint8],
+    ft: Any,
+    det: Any,
+    refiner_cfg: Any,
+    cfg: RefinerDataConfig,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+    """Training crops of one full-resolution frame (H, W, 3) with its oracle truth ``ft`` and
+    RinkNet's detections ``det`` (:class:`Detections`): crops, label, target deltas, source."""
+    from tasks.detection.postprocess import box_iou
+    from tasks.detection.refine import box_deltas, crop_regions, extract_crops
+
+    H, W = frame.shape[:2]
+    bg = len(PERSON_CLASSES)
+    boxes, cls, ign, _pts, _grp = truth_labels(ft, 1.0, 1.0)
+    boxes64 = boxes.astype(np.float64)
+    good = ~ign
+    parts_box: list[npt.NDArray[np.float64]] = []
+    parts_label: list[npt.NDArray[np.int64]] = []
+    parts_target: list[npt.NDArray[np.float32]] = []
+    parts_src: list[npt.NDArray[np.int64]] = []
+    # 1. jittered truth boxes (goalies more often: they are rare)
+    for is_goalie in (False, True):
+        sel = np.flatnonzero(good & (np.isin(cls, [2, 3]) == is_goalie))
+        if not len(sel):
+            continue
+        n = cfg.goalie_jitters if is_goalie else cfg.jitters
+        jb = _jitter_boxes(boxes64[sel], n, cfg, rng)
+        jb[:, [0, 2]] = jb[:, [0, 2]].clip(0, W)
+        jb[:, [1, 3]] = jb[:, [1, 3]].clip(0, H)
+        ok = ((jb[:, 2] - jb[:, 0]) >= 2) & ((jb[:, 3] - jb[:, 1]) >= 4)
+        true_rep = np.repeat(boxes64[sel], n, axis=0)
+        parts_box.append(jb[ok])
+        parts_label.append(np.repeat(cls[sel], n)[ok])
+        parts_target.append(box_deltas(jb[ok], true_rep[ok]))
+        parts_src.append(np.zeros(int(ok.sum()), np.int64))
+    # 2. the detector's own boxes, matched to the truth
+    if len(det):
+        dx = det.xyxy.astype(np.float64)
+        iou = box_iou(dx, boxes64) if len(boxes64) else np.zeros((len(dx), 0))
+        best = iou.argmax(axis=1) if iou.shape[1] else np.zeros(len(dx), np.int64)
+        best_iou = iou.max(axis=1) if iou.shape[1] else np.zeros(len(dx))
+        pos = np.flatnonzero((best_iou >= cfg.pos_iou) & good[best] if iou.shape[1] else np.zeros(0, np.int64))
+        neg = np.flatnonzero(best_iou < cfg.neg_iou)
+        neg = neg[np.argsort(-det.score[neg], kind="stable")][: cfg.max_background_dets]
+        parts_box += [dx[pos], dx[neg]]
+        parts_label += [cls[best[pos]], np.full(len(neg), bg, np.int64)]
+        parts_target += [box_deltas(dx[pos], boxes64[best[pos]]), np.zeros((len(neg), 4), np.float32)]
+        parts_src += [np.ones(len(pos), np.int64), np.ones(len(neg), np.int64)]
+    # 3. random person-shaped background boxes away from every true box
+    if cfg.random_background:
+        hs = (boxes64[:, 3] - boxes64[:, 1]) if len(boxes64) else np.array([H / 8.0])
+        k = cfg.random_background * 4
+        h = rng.choice(hs, k) * np.exp(rng.normal(0, 0.3, k))
+        w = h * rng.uniform(0.3, 0.8, k)
+        x0 = rng.uniform(0, W, k) - w / 2
+        y0 = rng.uniform(0, H, k) - h / 2
+        rb = np.stack([x0, y0, x0 + w, y0 + h], axis=1)
+        rb[:, [0, 2]] = rb[:, [0, 2]].clip(0, W)
+        rb[:, [1, 3]] = rb[:, [1, 3]].clip(0, H)
+        ok = ((rb[:, 2] - rb[:, 0]) >= 4) & ((rb[:, 3] - rb[:, 1]) >= 8)
+        if len(boxes64):
+            ok &= box_iou(rb, boxes64).max(axis=1) < 0.15
+        rb = rb[ok][: cfg.random_background]
+        parts_box.append(rb)
+        parts_label.append(np.full(len(rb), bg, np.int64))
+        parts_target.append(np.zeros((len(rb), 4), np.float32))
+        parts_src.append(np.full(len(rb), 2, np.int64))
+    all_box = np.concatenate(parts_box) if parts_box else np.zeros((0, 4))
+    crops = extract_crops(frame, crop_regions(all_box, refiner_cfg.margin), (refiner_cfg.crop_w, refiner_cfg.crop_h))
+    return (
+        crops,
+        np.concatenate(parts_label).astype(np.int64) if parts_label else np.zeros(0, np.int64),
+        np.concatenate(parts_target).astype(np.float32) if parts_target else np.zeros((0, 4), np.float32),
+        np.concatenate(parts_src).astype(np.int64) if parts_src else np.zeros(0, np.int64),
+    )
+
+
+def build_refiner_cache(
+    path: Path,
+    n_clips: int,
+    frames_per_clip: int,
+    seed0: int,
+    refiner_cfg: Any,
+    detector: Any,
+    data_cfg: RefinerDataConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> RefinerData:
+    """Render ``n_clips`` oracle clips (:func:`training_configs` from ``seed0``; full resolution),
+    run ``detector`` (RinkNet) on each sampled frame and store the refiner's training crops at
+    ``path`` (reused when present and its settings match)."""
+    from tasks.detection.rinknet import MODELS_DIR
+    from tasks.synth.clip import PreparedClip
+
+    data_cfg = data_cfg or RefinerDataConfig()
+    rinknet_sha = ""
+    if (MODELS_DIR / MANIFEST_NAME).is_file():
+        rinknet_sha = json.loads((MODELS_DIR / MANIFEST_NAME).read_text()).get("sha256", {}).get(ONNX_NAME, "")
+    meta = {"n_clips": n_clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "refiner": refiner_cfg.to_dict(),
+            "data": asdict(data_cfg), "rinknet_onnx_sha256": rinknet_sha,
+            "detector_person_threshold": getattr(getattr(detector, "decode", None), "person_threshold", None)}
+    if path.is_file():
+        cached = RefinerData.load(path)
+        if cached.info.get("cache_meta") == meta:
+            if progress:
+                progress(f"reusing refiner training cache {path} ({len(cached)} crops)")
+            return cached
+    rng = np.random.default_rng([seed0, 0x2EF1])
+    crops, label, target, source, frame_idx = [], [], [], [], []
+    n_frames = 0
+    for ci, cfg in enumerate(training_configs(n_clips, seed0)):
+        clip = PreparedClip(cfg)
+        ks = sorted(set(np.linspace(0, cfg.n_frames - 1, frames_per_clip).round().astype(int).tolist()))
+        rendered = [clip.render(int(k), cfg.jpeg_quality) for k in ks]
+        dets = detector.detect([img for img, _ in rendered])
+        for (img, ft), d in zip(rendered, dets, strict=True):
+            d = d[np.flatnonzero(d.score >= data_cfg.det_threshold)]
+            c, lab, tg, src = refiner_frame_samples(img, ft, d, refiner_cfg, data_cfg, rng)
+            crops.append(c)
+            label.append(lab)
+            target.append(tg)
+            source.append(src)
+            frame_idx.append(np.full(len(lab), n_frames, np.int64))
+            n_frames += 1
+        if progress and (ci + 1) % 8 == 0:
+            progress(f"refiner data: clip {ci + 1}/{n_clips}, {sum(len(x) for x in label)} crops")
+    data = RefinerData(
+        np.concatenate(crops), np.concatenate(label), np.concatenate(target), np.concatenate(source),
+        np.concatenate(frame_idx), {"cache_meta": meta, "frames": n_frames},
+    )
+    data.save(path)
+    return data
+
+
+@dataclass(frozen=True)
+class RefinerTrainConfig:
+    """Everything that determines a refiner training run (printed into its manifest)."""
+
+    steps: int = 4000
+    batch_size: int = 128
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    box_weight: float = 2.0
+    class_balance: float = 0.5
+    seed: int = 0
+    num_threads: int = 1
+    log_every: int = 100
+    max_minutes: float = 12.0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise InvalidArgumentError("steps/batch_size", (self.steps, self.batch_size), "integers >= 1")
+        if not 0.0 <= self.class_balance <= 1.0:
+            raise InvalidArgumentError("class_balance", self.class_balance, "a number in [0, 1]")
+        if self.max_minutes <= 0:
+            raise InvalidArgumentError("max_minutes", self.max_minutes, "a positive number")
+
+
+def augment_crops(
+    crops: npt.NDArray[np.uint8], target: npt.NDArray[np.float32], rng: np.random.Generator
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
+    """Batch augmentation: horizontal flip (edge deltas follow), mild brightness/contrast (team
+    colours must survive), blur and noise. crops (B, h, w, 3) uint8, target (B, 4)."""
+    out = crops.copy()
+    tg = target.copy()
+    flip = rng.random(len(out)) < 0.5
+    out[flip] = out[flip][:, :, ::-1]
+    tg[flip] = np.stack([-target[flip, 2], target[flip, 1], -target[flip, 0], target[flip, 3]], axis=1)
+    f = out.astype(np.float32)
+    contrast = rng.uniform(0.8, 1.2, (len(out), 1, 1, 1)).astype(np.float32)
+    bright = rng.uniform(-20, 20, (len(out), 1, 1, 1)).astype(np.float32)
+    f = (f - np.float32(128.0)) * contrast + np.float32(128.0) + bright
+    noisy = rng.random(len(out)) < 0.4
+    if noisy.any():
+        f[noisy] += rng.normal(0, 1, f[noisy].shape).astype(np.float32) * rng.uniform(1, 6, (int(noisy.sum()), 1, 1, 1)).astype(np.float32)
+    out = np.clip(f, 0, 255).astype(np.uint8)
+    for i in np.flatnonzero(rng.random(len(out)) < 0.2):
+        out[i] = cv2.GaussianBlur(out[i], (3, 3), 0)
+    return out, tg
+
+
+def train_refiner(
+    data: RefinerData,
+    cfg: RefinerTrainConfig,
+    net: Any = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """Fit the refiner (:class:`~tasks.detection.refine_model.PersonRefiner`) on ``data`` with
+    class-balanced sampling (weight ∝ class frequency^−class_balance), AdamW + cosine schedule
+    over whichever of ``steps`` / ``max_minutes`` ends first. Returns (net in eval mode, log)."""
+    import torch
+
+    from tasks.detection.refine_model import PersonRefiner, refiner_loss
+
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(cfg.seed)
+    net = net if net is not None else PersonRefiner()
+    net.train()
+    counts = np.bincount(data.label, minlength=len(PERSON_CLASSES) + 1).astype(np.float64)
+    w = np.power(np.maximum(counts, 1.0), -cfg.class_balance)[data.label]
+    p = w / w.sum()
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    warm = min(100, cfg.steps // 10 + 1)
+    t0 = time.perf_counter()
+    history: list[dict[str, float]] = []
+    running: dict[str, float] = {}
+    correct = seen = 0
+    step = 0
+    for step in range(1, cfg.steps + 1):
+        frac = max((step - 1) / cfg.steps, (time.perf_counter() - t0) / 60 / cfg.max_minutes)
+        if frac >= 1.0:
+            if progress:
+                progress(f"stopping before step {step}: max_minutes={cfg.max_minutes} reached")
+            step -= 1
+            break
+        lr = cfg.lr * min(1.0, step / warm) * 0.5 * (1 + np.cos(np.pi * frac))
+        for group in opt.param_groups:
+            group["lr"] = lr
+        idx = np.sort(rng.choice(len(data), size=cfg.batch_size, p=p))
+        crops, tg = augment_crops(data.crops[idx], data.target[idx], rng)
+        x = torch.from_numpy(crops).permute(0, 3, 1, 2).float() / 255.0
+        label = torch.from_numpy(data.label[idx])
+        logits, delta = net(x)
+        loss, parts = refiner_loss(logits, delta, label, torch.from_numpy(tg), cfg.box_weight)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        opt.step()
+        correct += int((logits.argmax(1) == label).sum())
+        seen += len(label)
+        for k, v in parts.items():
+            running[k] = running.get(k, 0.0) + v
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, "lr": lr,
+                   **{k: v / n for k, v in running.items()}, "train_acc": correct / max(seen, 1)}
+            history.append(rec)
+            running, correct, seen = {}, 0, 0
+            if progress:
+                progress(" ".join(f"{k}={v:.3g}" for k, v in rec.items()))
+    net.eval()
+    log = {"steps_done": step, "train_minutes": (time.perf_counter() - t0) / 60, "history": history,
+           "train_config": asdict(cfg), "class_counts": counts.astype(int).tolist()}
+    return net, log
+
+
+def save_refiner(net: Any, out_dir: Path, info: dict[str, Any]) -> dict[str, Any]:
+    """Write ``refiner.safetensors``, ``refiner.onnx`` and ``refiner.json`` (config, sha256s,
+    ``info``) to out_dir."""
+    import torch
+    from safetensors.torch import save_file
+
+    from tasks.detection.refine import REFINER_MANIFEST, REFINER_ONNX, REFINER_WEIGHTS
+    from tasks.detection.refine_model import RefinerExport
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    net = net.eval()
+    save_file({k: v.detach().contiguous() for k, v in net.state_dict().items()}, str(out_dir / REFINER_WEIGHTS))
+    cfg = net.config
+    dummy = torch.zeros(2, cfg.crop_h, cfg.crop_w, 3, dtype=torch.uint8)
+    torch.onnx.export(
+        RefinerExport(net).eval(),
+        (dummy,),
+        str(out_dir / REFINER_ONNX),
+        dynamo=False,
+        input_names=["crops_bgr"],
+        output_names=["prob", "delta"],
+        dynamic_axes={"crops_bgr": {0: "n"}, "prob": {0: "n"}, "delta": {0: "n"}},
+        opset_version=17,
+    )
+    manifest = {
+        "name": "refiner",
+        "config": cfg.to_dict(),
+        "classes": [*PERSON_CLASSES, "background"],
+        "sha256": {n: sha256_file(out_dir / n) for n in (REFINER_WEIGHTS, REFINER_ONNX)},
+        **info,
+    }
+    (out_dir / REFINER_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def load_refiner_torch(model_dir: Path) -> Any:
+    """The refiner torch module (eval mode) from verified safetensors weights in ``model_dir``."""
+    from safetensors.torch import load_file
+
+    from tasks.detection.refine import REFINER_WEIGHTS, load_refiner_manifest, verified_refiner_path
+    from tasks.detection.refine_model import PersonRefiner, RefinerConfig
+
+    manifest = load_refiner_manifest(model_dir)
+    path = verified_refiner_path(model_dir, REFINER_WEIGHTS)
+    net = PersonRefiner(RefinerConfig.from_dict(manifest["config"]))
+    try:
+        net.load_state_dict(load_file(str(path)))
+    except Exception as exc:  # safetensors raises its own error types
+        raise ModelError(f"refiner model file {path}: cannot load weights ({exc})") from exc
+    return net.eval()
+
+
+def refiner_model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
+    """The refiner's section of ``models/MODEL_CARD.md`` from its manifest plus figures."""
+    tr = manifest.get("training", {})
+    data = tr.get("data", {})
+    cfg = manifest["config"]
+    lines = [
+        "## Person refiner (second stage) — `refiner.*`",
+        "",
+        f"A tiny CNN over a {cfg['crop_w']}×{cfg['crop_h']} crop of the **full-resolution** frame around each "
+        f"RinkNet person box (box expanded by {cfg['margin']:g}× its size per side, black beyond the image): "
+        f"softmax over {', '.join(manifest.get('classes', []))} and four box-edge corrections. "
+        "Final score = RinkNet score^det_power × p(class); `RinkNetDetector(refine=False)` turns it off.",
+        "",
+        "| file | sha256 |",
+        "|---|---|",
+        *[f"| `{n}` | `{h}` |" for n, h in manifest["sha256"].items()],
+        "| `refiner.json` | manifest: config, checksums, decoding, the RinkNet weights it learnt from, training log |",
+        "",
+        "```",
+        str(tr.get("command", "rinkflow train --stage refiner")),
+        "```",
+        "",
+        f"Data: {data.get('clips')} oracle clips (seeds {data.get('seed0')}–{(data.get('seed0') or 0) + (data.get('clips') or 1) - 1}, "
+        f"never seen by RinkNet, far from the held-out ≥ 100000) × {data.get('frames_per_clip')} frames = {data.get('frames')} "
+        f"frames → {data.get('crops')} crops (jittered true boxes, goalies 4× as often; RinkNet's own detections "
+        "matched to the truth; unmatched detections and random boxes as background). "
+        f"Building them took {tr.get('data_minutes', float('nan')):.1f} min, training {tr.get('train_minutes', float('nan')):.1f} min "
+        f"for {tr.get('steps_done', '?')} steps (1 thread) on this shared 2-core CPU.",
+        "",
+        f"Architecture: `{json.dumps(cfg)}`; decoding: `{json.dumps(manifest.get('decode', {}))}`",
+        "",
+        f"Training config: `{json.dumps(tr.get('train_config', {}))}`",
+        "",
+        f"Final losses: `{json.dumps({k: round(v, 4) for k, v in tr.get('final_losses', {}).items()})}`",
+    ]
+    if figures_md:
+        lines += ["", figures_md]
+    return "\n".join(lines) + "\n"

@@ -7,8 +7,10 @@ from tasks.impacts.core import (
     PreImpact,
     boards_contact_candidates,
     find_impacts,
+    impulse_ratio,
     player_contact_candidates,
     pre_impact_velocity,
+    relative_velocity_change,
 )
 from tasks.impacts.events import (
     CONTACT_TYPES,
@@ -34,8 +36,10 @@ __all__ = [
     "UnmatchedEventError",
     "boards_contact_candidates",
     "find_impacts",
+    "impulse_ratio",
     "load_impact_events",
     "match_events",
     "player_contact_candidates",
     "pre_impact_velocity",
+    "relative_velocity_change",
 ]

@@ -22,6 +22,15 @@
   and the line of centres come from carrying that motion forward until the centres are
   ``contact_radius_m`` apart (``boards_contact_m`` from the boards), at most
   ``refine_max_frames`` later.
+* Impulse (issue 6, second round; docs/benchmarks/impacts.md): a hit exchanges momentum along
+  the line of centres within a few frames, so the change of the pair's relative velocity
+  across the contact (:func:`relative_velocity_change`) is both evidence of contact
+  (:func:`impulse_ratio`: |Δ(v_a − v_b)| / closing ≈ 1 + e for a hit, ≈ 0 for a near pass;
+  candidates below ``min_impulse_ratio`` are dropped) and a direction for the line of centres
+  that foot-point offsets do not bias (``closing_method='impulse'``, fused with the
+  impact-parameter angle). With homographies, the candidate search runs on head-anchored
+  positions smoothed by Savitzky–Golay (``candidate_source='head_savgol'``): box bottoms
+  freeze short of the boards, head-anchored positions keep moving into them.
 """
 
 from __future__ import annotations
@@ -34,16 +43,17 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+from scipy.optimize import least_squares
 from scipy.special import ndtr
 
 from tasks.errors import VelocityError
 from tasks.impacts.events import BOUNDARY_CONTACTS, load_impact_events, match_events
 from tasks.rink import NHL, RinkTemplate
 from tasks.velocity.bands import bands_of
-from tasks.velocity.core import estimate_noise_m
+from tasks.velocity.core import estimate_noise_m, estimate_velocities
 from tasks.velocity.errors import VelocityArgumentError
 from tasks.velocity.kalman import rts_smooth
-from tasks.velocity.positions import project_points
+from tasks.velocity.positions import head_anchored_foot_points, project_points
 
 FloatArray = npt.NDArray[np.float64]
 _Z95 = 1.959963984540054
@@ -70,8 +80,9 @@ class ImpactConfig:
     lower in the image (a body in front) gives no position to the pre-impact fit — at contact
     the rear player is partly hidden and its box bottom is not its skates (1 disables).
     ``on_unmatched``: ``raise`` (default) or ``drop`` upstream events that match no track.
-    ``closing_method``: ``impact_parameter`` (default; robust to foot-point errors of the
-    order of the body size, see :func:`_closing_by_impact_parameter`) or ``positions`` (the
+    ``closing_method``: ``impulse`` (default, see below), ``impact_parameter`` (robust to
+    foot-point errors of the order of the body size, see
+    :func:`_closing_by_impact_parameter`) or ``positions`` (the
     literal line of centres through the two measured positions at contact).
     ``match_frame_tolerance``: an upstream event by track id matches a track seen at most this
     many frames before the event.
@@ -90,8 +101,27 @@ class ImpactConfig:
     candidate of the same players (the earliest wins). ``dedupe_window_frames`` (if given)
     sets the window in frames instead; ``dedupe_window_s=None`` disables both. Dropped rows are
     listed in ``impacts_df.attrs['deduplicated']``.
-    Defaults of the candidate thresholds were chosen on oracle game clips
-    (docs/benchmarks/velocity.md).
+    ``candidate_source``: ``head_savgol`` (default; with homographies and boxes, the search
+    runs on head-anchored positions smoothed by Savitzky–Golay over
+    ``candidate_window_frames``; otherwise it falls back to) ``velocities`` (the given table).
+    ``min_impulse_ratio``: player–player candidates whose relative velocity changes by less
+    than this many times their closing velocity across the contact (pre window: the
+    ``pre_window_frames``; post window: ``post_window_frames`` from 2 frames after contact)
+    are near passes and dropped (NaN — a track ends at contact — is kept; 0 disables).
+    ``max_miss_distance_m``: player–player candidates whose carried-forward approach never
+    brings the centres this close are dropped (None disables).
+    ``closing_method='impulse'`` (default): the impact-parameter estimate with its angle
+    averaged with the angle of the impulse (−Δ(v_a − v_b)), weight
+    ``|Δ|² / (|Δ|² + impulse_noise_mps²)``; upstream events and candidates alike.
+    ``model_sd_mps``: per player, the velocity error the fit's own noise model leaves out (lag
+    behind an acceleration into the hit, systematic foot-point error); added in quadrature
+    to the closing-velocity and speed intervals (0.6: 95 % coverage on the tuning seeds;
+    the white-noise variance alone covered 38 %).
+    ``pre_loss``: loss of the pre-impact line fit (``huber``, default: occluded or
+    mid-stride boxes pull the slope less; ``linear``: least squares; see
+    :func:`pre_impact_velocity`).
+    Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
+    9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
 
     pre_window_frames: int = 20
@@ -110,7 +140,7 @@ class ImpactConfig:
     contact_radius_m: float = 0.6
     boards_contact_m: float = 0.3
     refine_max_frames: int = 10
-    closing_method: str = "impact_parameter"
+    closing_method: str = "impulse"
     position_bias_m: float = 0.4
     on_unmatched: str = "raise"
     player_candidates: bool = True
@@ -121,6 +151,14 @@ class ImpactConfig:
     head_shrink_tol: float = 0.2
     dedupe_window_s: float | None = 0.5
     dedupe_window_frames: int | None = None
+    candidate_source: str = "head_savgol"
+    candidate_window_frames: int = 15
+    min_impulse_ratio: float = 0.8
+    impulse_noise_mps: float = 4.0
+    max_miss_distance_m: float | None = 0.8
+    model_sd_mps: float = 0.6
+    pre_loss: str = "huber"
+    post_window_frames: int = 12
 
     def __post_init__(self) -> None:
         if not isinstance(self.pre_window_frames, int) or self.pre_window_frames < 2:
@@ -141,8 +179,8 @@ class ImpactConfig:
             )
         if not 0 < self.occlusion_iou <= 1:
             raise VelocityArgumentError("occlusion_iou", self.occlusion_iou, "in (0, 1] (1 disables)")
-        if self.closing_method not in ("impact_parameter", "positions"):
-            raise VelocityArgumentError("closing_method", self.closing_method, "impact_parameter, positions")
+        if self.closing_method not in ("impact_parameter", "positions", "impulse"):
+            raise VelocityArgumentError("closing_method", self.closing_method, "impact_parameter, positions, impulse")
         if not self.position_bias_m >= 0:
             raise VelocityArgumentError("position_bias_m", self.position_bias_m, "≥ 0")
         if self.on_unmatched not in ("raise", "drop"):
@@ -155,6 +193,23 @@ class ImpactConfig:
             raise VelocityArgumentError("head_mode", self.head_mode, "average, hidden_only")
         if not 0 < self.head_shrink_tol < 1:
             raise VelocityArgumentError("head_shrink_tol", self.head_shrink_tol, "in (0, 1)")
+        if self.candidate_source not in ("velocities", "head_savgol"):
+            raise VelocityArgumentError("candidate_source", self.candidate_source, "velocities, head_savgol")
+        if not isinstance(self.candidate_window_frames, int) or self.candidate_window_frames < 5 \
+                or self.candidate_window_frames % 2 == 0:
+            raise VelocityArgumentError("candidate_window_frames", self.candidate_window_frames, "an odd integer ≥ 5")
+        if not (math.isfinite(self.impulse_noise_mps) and self.impulse_noise_mps > 0):
+            raise VelocityArgumentError("impulse_noise_mps", self.impulse_noise_mps, "a finite number > 0")
+        if self.pre_loss not in ("linear", "soft_l1", "huber", "cauchy"):
+            raise VelocityArgumentError("pre_loss", self.pre_loss, "linear, soft_l1, huber, cauchy")
+        if not (math.isfinite(self.model_sd_mps) and self.model_sd_mps >= 0):
+            raise VelocityArgumentError("model_sd_mps", self.model_sd_mps, "a finite number ≥ 0")
+        if self.max_miss_distance_m is not None and not self.max_miss_distance_m > 0:
+            raise VelocityArgumentError("max_miss_distance_m", self.max_miss_distance_m, "None or > 0")
+        if not (math.isfinite(self.min_impulse_ratio) and self.min_impulse_ratio >= 0):
+            raise VelocityArgumentError("min_impulse_ratio", self.min_impulse_ratio, "a finite number ≥ 0")
+        if not isinstance(self.post_window_frames, int) or self.post_window_frames < 3:
+            raise VelocityArgumentError("post_window_frames", self.post_window_frames, "an integer ≥ 3")
         if self.merge_gap_frames < 0:
             raise VelocityArgumentError("merge_gap_frames", self.merge_gap_frames, "≥ 0")
         if self.dedupe_window_s is not None and not (
@@ -205,6 +260,7 @@ def pre_impact_velocity(
     track_id: Any = None,
     max_window_frames: int | None = None,
     order: int = 1,
+    loss: str = "linear",
 ) -> PreImpact:
     """Velocity over ``[contact − window, contact]`` from one track's positions (T,), (T, 2).
 
@@ -218,8 +274,12 @@ def pre_impact_velocity(
     ``difference`` (published): ``(p[e] − p[s]) / ((e − s) / fps)`` with ``e`` the last
     position at or before contact (≤ window frames before it) and ``s`` the one nearest
     ``e − window`` (span ≥ window / 2). ``sigma_m`` is the position noise (default: estimated
-    from the track). Raises :class:`VelocityError` naming the track and frames.
+    from the track). ``loss`` (``fit`` only): ``linear`` (least squares) or a robust loss of
+    :func:`scipy.optimize.least_squares` (``soft_l1``, ``huber``, ``cauchy``; scale 1.5 σ).
+    Raises :class:`VelocityError` naming the track and frames.
     """
+    if loss not in ("linear", "soft_l1", "huber", "cauchy"):
+        raise VelocityArgumentError("loss", loss, "linear, soft_l1, huber, cauchy")
     f = np.asarray(frames, dtype=np.int64)
     p = np.asarray(xy_m, dtype=float).reshape(-1, 2)
     finite = np.isfinite(p).all(axis=1)
@@ -270,6 +330,13 @@ def pre_impact_velocity(
     cols = [np.ones_like(t), t] + ([t**2 / 2] if order == 2 and len(fs) >= need + 1 else [])
     A = np.stack(cols, axis=1)
     coef, *_ = np.linalg.lstsq(A, ps, rcond=None)
+    if loss != "linear":
+        # robust line (scipy): positions off by more than ~1.5 σ (an occluded box, a stride
+        # caught at its widest) pull the slope less; starts from the least-squares solution
+        for ax in range(2):
+            sol = least_squares(lambda c, ax=ax: (A @ c - ps[:, ax]) / math.sqrt(var), coef[:, ax],
+                                loss=loss, f_scale=1.5)
+            coef[:, ax] = sol.x
     var_b = var * float(np.linalg.inv(A.T @ A)[1, 1])
     return PreImpact(coef[0], coef[1], var_b * np.eye(2), len(fs))
 
@@ -389,6 +456,103 @@ def boards_contact_candidates(
         for first, f in _runs(g["frame"].to_numpy(dtype=np.int64), g["dist"].to_numpy(dtype=float), cfg.merge_gap_frames):
             out.append((f, first, tid))
     return sorted(out, key=lambda r: (r[0], str(r[2])))
+
+
+def _line_slope(frames: npt.NDArray[np.int64], xy: FloatArray, lo: int, hi: int, fps: float,
+                need: int) -> FloatArray | None:
+    """(2,) least-squares velocity of the finite positions in frames [lo, hi] (None if < need)."""
+    sel = (frames >= lo) & (frames <= hi) & np.isfinite(xy).all(axis=1)
+    if sel.sum() < need:
+        return None
+    t = (frames[sel] - hi) / fps
+    A = np.stack([np.ones_like(t), t], axis=1)
+    coef, *_ = np.linalg.lstsq(A, xy[sel], rcond=None)
+    return np.asarray(coef[1], dtype=float)
+
+
+def relative_velocity_change(
+    track_a: tuple[npt.NDArray[np.int64], FloatArray], track_b: tuple[npt.NDArray[np.int64], FloatArray],
+    pre_end: int, contact: int, fps: float, pre_frames: int = 20, post_frames: int = 12, gap_frames: int = 2,
+) -> FloatArray | None:
+    """(2,) change of ``v_a − v_b`` across a contact (see :func:`impulse_ratio`), None when
+    either player has fewer than 4 positions in a window."""
+    fits = [
+        _line_slope(fr, xy, lo, hi, fps, 4)
+        for fr, xy in (track_a, track_b)
+        for lo, hi in ((pre_end - pre_frames, pre_end), (contact + gap_frames, contact + gap_frames + post_frames))
+    ]
+    if any(f is None for f in fits):
+        return None
+    a0, a1, b0, b1 = (np.asarray(f) for f in fits)
+    return np.asarray((a1 - b1) - (a0 - b0), dtype=float)
+
+
+def _fuse_impulse_direction(dv: FloatArray, closing_ip: float, delta: FloatArray, noise_mps: float) -> float:
+    """Closing velocity with the line of centres from the impulse direction, fused with the
+    impact-parameter estimate: a frictionless hit changes ``v_a − v_b`` along −n, so the angle
+    between ``dv`` and ``−delta`` is the angle of the line of centres, known to within about
+    ``noise_mps / |delta|`` rad; it is averaged with the impact-parameter angle, weighted by
+    ``|delta|² / (|delta|² + noise_mps²)``."""
+    speed = float(np.hypot(*dv))
+    dm = float(np.hypot(*delta))
+    if speed < 1e-9 or dm < 1e-9:
+        return closing_ip
+    cos_post = float(np.clip(-(delta @ dv) / (dm * speed), 0.0, 1.0))
+    th_post = math.acos(cos_post)
+    th_ip = math.acos(float(np.clip(closing_ip / speed, 0.0, 1.0)))
+    w = dm**2 / (dm**2 + noise_mps**2)
+    return speed * math.cos(w * th_post + (1 - w) * th_ip)
+
+
+def impulse_ratio(
+    track_a: tuple[npt.NDArray[np.int64], FloatArray], track_b: tuple[npt.NDArray[np.int64], FloatArray],
+    pre_end: int, contact: int, fps: float, pre_frames: int = 20, post_frames: int = 12,
+    closing_mps: float = math.nan, gap_frames: int = 2,
+) -> float:
+    """Change of the pair's relative velocity across a contact, per m/s of closing velocity.
+
+    A hit exchanges momentum along the line of centres within a few frames: the relative
+    velocity ``v_a − v_b`` changes by ``(1 + e)`` times the closing velocity (e: restitution),
+    while two players passing close keep theirs (only skating accelerations act). The
+    relative velocity is fitted (least-squares lines) over the ``pre_frames`` before
+    ``pre_end`` and over the ``post_frames`` starting ``gap_frames`` after ``contact``.
+
+    Args:
+        track_a, track_b: (frames (T,), positions (T, 2) m) of each player.
+        closing_mps: the pair's closing velocity (normaliser, floored at 0.3 m/s).
+
+    Returns:
+        ``|Δ(v_a − v_b)| / closing`` (NaN when either window has fewer than 4 positions).
+    """
+    need = 4
+    fits = [
+        _line_slope(fr, xy, lo, hi, fps, need)
+        for fr, xy in (track_a, track_b)
+        for lo, hi in ((pre_end - pre_frames, pre_end), (contact + gap_frames, contact + gap_frames + post_frames))
+    ]
+    if any(f is None for f in fits):
+        return math.nan
+    a0, a1, b0, b1 = (np.asarray(f) for f in fits)
+    delta = (a1 - b1) - (a0 - b0)
+    c = closing_mps if math.isfinite(closing_mps) else 0.0
+    return float(np.hypot(*delta)) / max(c, 0.3)
+
+
+def _candidate_table(tracks: pd.DataFrame, xy_m: FloatArray, fps: float, window_frames: int) -> pd.DataFrame:
+    """Smoothed positions and velocities for the candidate search from per-row positions.
+
+    ``tracks`` (N rows: frame, track_id) with ``xy_m`` (N, 2) (e.g. head-anchored, which keep
+    moving up to the boards where box bottoms freeze) → Savitzky–Golay (order 2,
+    ``window_frames``) per track segment via :func:`tasks.velocity.estimate_velocities`;
+    rows whose position is NaN are gaps. Returns frame, track_id, x_m, y_m, vx_mps, vy_mps.
+    """
+    df = pd.DataFrame({"frame": tracks["frame"].to_numpy(dtype=np.int64),
+                       "track_id": tracks["track_id"].to_numpy(), "x_m": xy_m[:, 0], "y_m": xy_m[:, 1]})
+    df = df[np.isfinite(xy_m).all(axis=1)]
+    if len(df) == 0:
+        return pd.DataFrame(columns=["frame", "track_id", "x_m", "y_m", "vx_mps", "vy_mps"])
+    v = estimate_velocities(df, fps, "savgol", window_frames=window_frames)
+    return v[["frame", "track_id", "x_m", "y_m", "vx_mps", "vy_mps"]]
 
 
 def _closing_by_impact_parameter(
@@ -511,27 +675,12 @@ def head_anchored_positions(
         Hs = np.broadcast_to(Hs, (int(fr.max(initial=0)) + 1, 3, 3))
     if Hs.ndim != 3 or Hs.shape[1:] != (3, 3):
         raise VelocityArgumentError("H", Hs.shape, "(F, 3, 3) or (3, 3)")
-    foot_v = b[:, 3].copy()
+    # the per-track rule lives in tasks.velocity.positions (shared with the velocity stage)
+    uv = np.full((n, 2), np.nan)
     hidden = np.zeros(n, dtype=bool)
     for idx in tracks.groupby("track_id", sort=False).indices.values():
         idx = idx[np.argsort(fr[idx], kind="stable")]
-        h = b[idx, 3] - b[idx, 1]
-        recent: list[float] = []
-        for k, i in enumerate(idx):
-            if not np.isfinite(h[k]):
-                continue
-            if not recent:
-                recent.append(float(h[k]))
-                continue
-            h_ref = float(np.median(recent[-ref_frames:]))
-            if h[k] < (1.0 - shrink_tol) * h_ref:
-                hidden[i] = True
-                foot_v[i] = b[i, 1] + h_ref
-            else:
-                if mode == "average":
-                    foot_v[i] = 0.5 * (b[i, 3] + b[i, 1] + h_ref)
-                recent.append(float(h[k]))
-    uv = np.stack([(b[:, 0] + b[:, 2]) / 2.0, foot_v], axis=1)
+        uv[idx], hidden[idx] = head_anchored_foot_points(b[idx], ref_frames, shrink_tol, mode)
     out = np.full((n, 2), np.nan)
     ok = (fr >= 0) & (fr < len(Hs)) & np.isfinite(uv).all(axis=1)
     out[ok] = project_points(Hs[fr[ok]], uv[ok])
@@ -660,7 +809,8 @@ def find_impacts(
     xy_fit = tr[["x_m", "y_m"]].to_numpy(dtype=float, copy=True)
     xy_fit[occluded] = np.nan
     xy_head = xy_fit
-    if H is not None and cfg.head_anchor != "off" and all(c in tr.columns for c in ("x1", "y1", "x2", "y2")):
+    have_head = H is not None and cfg.head_anchor != "off" and all(c in tr.columns for c in ("x1", "y1", "x2", "y2"))
+    if have_head and H is not None:
         # head-anchored rows handle a hidden box bottom themselves (no occlusion_iou masking)
         xy_head, _ = head_anchored_positions(tr, H, shrink_tol=cfg.head_shrink_tol, mode=cfg.head_mode)
         if cfg.head_anchor == "all":
@@ -705,12 +855,15 @@ def find_impacts(
                 "contact_type": ct, "head_location": r["head_location"], "direction": r["direction"],
             })
     if candidates:
+        cand_vel = velocities
+        if cfg.candidate_source == "head_savgol" and have_head:
+            cand_vel = _candidate_table(tr, xy_head, fps, cfg.candidate_window_frames)
         if cfg.player_candidates:
-            for _, first, a, b in player_contact_candidates(velocities, meta, cfg, boxes=tracks):
+            for _, first, a, b in player_contact_candidates(cand_vel, meta, cfg, boxes=tracks):
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": b, "kind": "player-player",
                               "source": "candidate", "refine": True})
         if cfg.boards_candidates:
-            for _, first, a in boards_contact_candidates(velocities, meta, rink, cfg):
+            for _, first, a in boards_contact_candidates(cand_vel, meta, rink, cfg):
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": None, "kind": "player-boards",
                               "source": "candidate", "refine": True})
 
@@ -718,6 +871,7 @@ def find_impacts(
     players: list[dict[str, Any]] = []
     dropped: list[str] = list(ev.attrs.get("unmatched", [])) if upstream_events is not None else []
     W = cfg.pre_window_frames
+    ratios: dict[str, float] = {}
     for s in specs:
         f = s["frame"]
         f_end = s.get("pre_end", f)
@@ -729,7 +883,7 @@ def find_impacts(
                 if s["kind"] == "player-boards":
                     xy = head_xy[tid]
                 pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid,
-                                                order=cfg.pre_order)
+                                                order=cfg.pre_order, loss=cfg.pre_loss)
         except VelocityError as exc:
             if s["source"] == "candidate":
                 continue  # a contact seen without a usable approach is not measured
@@ -758,12 +912,16 @@ def find_impacts(
             dist = float(np.hypot(*d))
             dv = pa.v_mps - pb.v_mps
             rel = float(np.hypot(*dv))
-            if cfg.closing_method == "impact_parameter":
+            if cfg.closing_method in ("impact_parameter", "impulse"):
                 ta, tb = per_track[s["a"]], per_track[s["b"]]
                 closing, var_c = _closing_by_impact_parameter(
                     ta[0], ta[1], tb[0], tb[1], f_end, W, dv, pa.v_cov + pb.v_cov,
                     cfg.contact_radius_m, cfg.position_bias_m, sigma[s["a"]], sigma[s["b"]],
                 )
+                if cfg.closing_method == "impulse":
+                    delta = relative_velocity_change(ta[:2], tb[:2], f_end, f, fps, W, cfg.post_window_frames)
+                    if delta is not None:
+                        closing = _fuse_impulse_direction(dv, closing, delta, cfg.impulse_noise_mps)
             else:
                 n = d / max(dist, 1e-9)
                 closing = float(dv @ n)
@@ -779,6 +937,15 @@ def find_impacts(
             rel = float(np.hypot(*pa.v_mps))
         if s["source"] == "candidate" and not closing >= cfg.min_closing_mps:
             continue  # measured over the approach, the pair (or the boards) is not closing
+        rho = math.nan
+        if s["b"] is not None:
+            rho = impulse_ratio(per_track[s["a"]][:2], per_track[s["b"]][:2], f_end, f, fps, W,
+                                cfg.post_window_frames, closing)
+            if s["source"] == "candidate" and rho < cfg.min_impulse_ratio:
+                continue  # no velocity change at the contact: a near pass, not a hit
+            if s["source"] == "candidate" and cfg.max_miss_distance_m is not None and dist > cfg.max_miss_distance_m:
+                continue  # the approach carried forward never brings the centres this close
+        var_c += len(sides) * cfg.model_sd_mps**2  # per player: lag and foot-point error of the fit
         sd_c = math.sqrt(var_c) if math.isfinite(var_c) else math.nan
         conf = min(1.0, coverage) * (score if math.isfinite(score) else 1.0)
         if s["source"] == "candidate":
@@ -800,12 +967,14 @@ def find_impacts(
             "upstream_event_id": s.get("event_id"), "contact_type": s.get("contact_type"),
             "head_location": s.get("head_location"), "direction": s.get("direction"),
         })
+        ratios[iid] = rho
         for side, tid in sides:
             p = pre[side]
             m = meta_by.loc[tid]
             sp = float(np.hypot(*p.v_mps))
             u = p.v_mps / max(sp, 1e-9)
             sd = math.sqrt(float(u @ p.v_cov @ u)) if sp > 1e-9 else math.sqrt(float(np.trace(p.v_cov)) / 2)
+            sd = math.hypot(sd, cfg.model_sd_mps)
             players.append({
                 "game_id": gid, "impact_id": iid, "frame": f, "t_s": f / fps, "side": side,
                 "track_id": tid, "player_id": m["player_id"], "team": m["team"], "role": m["role"],
@@ -839,4 +1008,5 @@ def find_impacts(
     imp = imp[list(IMPACT_COLUMNS)]
     imp.attrs["dropped_events"] = dropped
     imp.attrs["deduplicated"] = deduplicated
+    imp.attrs["impulse_ratio"] = {k: v for k, v in ratios.items() if k in set(imp["impact_id"])}
     return imp, pim[list(PLAYER_IMPACT_COLUMNS)]

@@ -19,6 +19,7 @@ import pandas as pd
 from tasks.detection.types import Detections
 from tasks.synth.camera import apply_homography
 from tasks.tracking.errors import TrackingInputError
+from tasks.tracking.splitting import SplitConfig, split_tracks
 from tasks.tracking.stitching import StitchConfig, apply_roster, load_roster, stitch_fragments
 from tasks.tracking.teams import cluster_teams, vote_roles_and_teams
 from tasks.tracking.tracker import RinkTracker, TrackerConfig
@@ -33,7 +34,7 @@ COLUMNS = ["frame", "track_id", "player_id", "team", "role", "x1", "y1", "x2", "
 def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[np.float32] | None] | None,
                H: npt.ArrayLike | None, fps: float, config: TrackerConfig | None = None,
                stitch: StitchConfig | bool | None = True, roster: str | Path | pd.DataFrame | None = None,
-               max_interp_s: float = 0.5) -> pd.DataFrame:
+               max_interp_s: float = 0.5, split: SplitConfig | bool = True) -> pd.DataFrame:
     """Track one game.
 
     Args:
@@ -45,6 +46,9 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         stitch: True / a :class:`StitchConfig` to link fragments into ``player_id``; False to
             give every track its own ``player_id``.
         roster: optional CSV path or frame (player_id,name,team,number) adding name, number.
+        split: True / a :class:`SplitConfig` to cut tracks where their class votes, appearance
+            or rink position say the identity changed (:mod:`tasks.tracking.splitting`), before
+            teams are voted and fragments stitched; False to keep the online tracks whole.
         max_interp_s: gaps of a track up to this long (missed or occluded detections) are
             filled by linear interpolation of the box; such rows have ``interpolated`` True and
             ``score`` 0. 0 disables.
@@ -103,6 +107,16 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     keep = df["track_id"].isin(confirmed).to_numpy()
     df = df[keep].reset_index(drop=True)
     feats = feats[keep] if feats is not None else None
+
+    if split is not False:
+        sp = split if isinstance(split, SplitConfig) else SplitConfig()
+        new_ids, cuts = split_tracks(df["track_id"].to_numpy(), df["frame"].to_numpy(), df["_role"].to_numpy(),
+                                     df["_team"].to_numpy(), feats, _rink_points(df, Hs), fps, sp,
+                                     df[["x1", "y1", "x2", "y2"]].to_numpy(float))
+        df["track_id"] = new_ids
+        counters["track_splits"] = sum(why not in ("shared", "crossed") for _, _, why in cuts)
+        for _, _, why in cuts:
+            counters[f"track_splits_{why}"] = counters.get(f"track_splits_{why}", 0) + 1
 
     # roles and teams per track
     votes = vote_roles_and_teams(df["track_id"], df["_role"], df["_team"])
@@ -191,6 +205,18 @@ def interpolate_gaps(df: pd.DataFrame, max_gap_frames: int, H: FloatArray | None
     if not new:
         return df
     return pd.concat([df, *new], ignore_index=True).sort_values(["frame", "track_id"], ignore_index=True)
+
+
+def _rink_points(df: pd.DataFrame, Hs: FloatArray) -> FloatArray:
+    """(N, 2) foot point (bottom centre of the box) of each row in rink metres through its
+    frame's homography; NaN where the frame has none (as :func:`apply_homography`)."""
+    fr = df["frame"].to_numpy()
+    uv1 = np.stack([(df["x1"].to_numpy() + df["x2"].to_numpy()) / 2, df["y2"].to_numpy(), np.ones(len(df))], axis=1)
+    p = np.einsum("nij,nj->ni", Hs[fr], uv1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = p[:, :2] / p[:, 2:3]
+    xy[~np.isfinite(xy).all(axis=1)] = np.nan
+    return np.asarray(xy, dtype=float)
 
 
 def _mean_features(track_ids: npt.NDArray[np.int64], feats: FloatArray | None) -> dict[int, FloatArray]:

@@ -42,6 +42,7 @@ class Track:
         "frames_since_update",
         "hits",
         "last_frame",
+        "merge_frame",
         "pixel_kf",
         "rink_kf",
         "role_votes",
@@ -63,6 +64,8 @@ class Track:
         self.frames_since_update = 0
         self.start_frame = frame
         self.last_frame = frame
+        #: last frame this track was hidden in a merge (its box shared with another track), or −1
+        self.merge_frame = -1
         self.role_votes: Counter[str] = Counter([role])
         self.team_votes: Counter[str] = Counter([team])
 

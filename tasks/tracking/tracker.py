@@ -75,6 +75,17 @@ class TrackerConfig:
         team_mismatch_cost: added when a detection's team contradicts the track's settled team.
         feature_overlap_iou: a detection overlapping another one above this IoU does not update
             its track's appearance (its crop shows two people).
+        merge_iou: merge-aware update, 0 disables. A matched detection is *shared* when an
+            unmatched confirmed/lost track's predicted box overlaps it and the matched track's
+            predicted box by IoU ≥ this (two bunched people, one box). The box goes to the track
+            whose settled team agrees with the box's team class when exactly one does (else it
+            stays with the assignment's choice); the other track is the hidden one: predicted
+            through, not updated, its position covariance inflated by ``merge_extra_std_m``.
+            The owner's appearance is not updated from a shared box (its crop shows both).
+        merge_extra_std_m: position noise (m, per frame) added to a hidden track's rink filter.
+        merge_team_cost: team mismatch cost for tracks hidden in a merge within the last
+            ``merge_memory_s`` seconds (resolving the pair at separation by team colour).
+        merge_memory_s: how long after a merge ``merge_team_cost`` applies.
     """
 
     alpha: float = 0.5
@@ -96,18 +107,22 @@ class TrackerConfig:
     overlap_inflation: float = 10.0
     team_mismatch_cost: float = 0.2
     feature_overlap_iou: float = 0.3
+    merge_iou: float = 0.0
+    merge_extra_std_m: float = 0.0
+    merge_team_cost: float = 0.2
+    merge_memory_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.space not in SPACES:
             raise InvalidArgumentError("space", self.space, ", ".join(SPACES))
         for name in ("alpha", "high_score", "low_score", "new_track_score", "low_min_iou", "ema",
-                     "feature_overlap_iou"):
+                     "feature_overlap_iou", "merge_iou"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
                 raise InvalidArgumentError(name, v, "a number in [0, 1]")
         for name in ("motion_weight", "max_cost", "max_lost_s", "gate_chi2", "rink_accel_std",
                      "pixel_accel_std", "foot_rel_std", "foot_min_std_px", "team_mismatch_cost",
-                     "overlap_inflation"):
+                     "overlap_inflation", "merge_extra_std_m", "merge_team_cost", "merge_memory_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InvalidArgumentError(name, v, "a finite number ≥ 0")
@@ -171,6 +186,7 @@ class RinkTracker:
         self._F_rink, self._Q_rink = constant_velocity_model(2, dt, c.rink_accel_std)
         self._F_px, self._Q_px_unit = constant_velocity_model(4, dt, c.pixel_accel_std)
         self.max_lost = max(1, round(c.max_lost_s * self.fps))
+        self.merge_memory = round(c.merge_memory_s * self.fps)
         self.reset()
 
     # ------------------------------------------------------------------ public API
@@ -256,6 +272,12 @@ class RinkTracker:
         for ti, di in m2:
             assign[di] = ti
             matched_tracks.add(ti)
+        # merge-aware: one box for two bunched confirmed tracks goes to one, the other is hidden
+        if c.merge_iou > 0:
+            shared = self._resolve_merges(assign, matched_tracks, xyxy, teams, pred_boxes)
+            if shared:
+                overlapped = overlapped.copy()
+                overlapped[shared] = 1.0  # no appearance update from a crop showing two people
         # stage 3: leftover high-score detections ↔ tentative tracks
         m3, _, rest_high = self._match(tentative, rest_high, ctx, appearance=True, max_cost=c.max_cost)
         for ti, di in m3:
@@ -370,8 +392,8 @@ class RinkTracker:
             if c.alpha > 0:
                 cost = cost + c.alpha * self._appearance_cost(tracks, det_idx, feats)
             cost = cost + c.motion_weight * np.minimum(d2, c.gate_chi2) / c.gate_chi2
-            if c.team_mismatch_cost > 0:
-                cost = cost + c.team_mismatch_cost * self._team_mismatch(tracks, teams[det_idx])
+            if c.team_mismatch_cost > 0 or (c.merge_iou > 0 and c.merge_team_cost > 0):
+                cost = cost + self._team_mismatch(tracks, teams[det_idx])
         else:  # low-score stage: no appearance (crops of occluded people), motion still counts
             cost = 1.0 - iou + c.motion_weight * np.minimum(d2, c.gate_chi2) / c.gate_chi2
             gated |= iou < c.low_min_iou
@@ -422,14 +444,59 @@ class RinkTracker:
         return out
 
     def _team_mismatch(self, tracks: list[Track], det_teams: npt.NDArray[np.str_]) -> FloatArray:
-        """(T, M) 1.0 where a track's settled team differs from a detection's team, else 0."""
+        """(T, M) ``team_mismatch_cost`` where a track's settled team differs from a detection's
+        team (``merge_team_cost`` for a track hidden in a recent merge), else 0."""
+        c = self.config
         out = np.zeros((len(tracks), len(det_teams)))
         for r, t in enumerate(tracks):
             team = t.majority(t.team_votes, min_votes=3, min_share=0.8)
             if team is None:
                 continue
-            out[r] = (det_teams != team) & (det_teams != "unknown")
+            recent = c.merge_iou > 0 and t.merge_frame >= 0 and self.frame - t.merge_frame <= self.merge_memory
+            w = c.merge_team_cost if recent else c.team_mismatch_cost
+            out[r] = w * ((det_teams != team) & (det_teams != "unknown"))
         return out
+
+    def _resolve_merges(self, assign: IntArray, matched: set[int], xyxy: FloatArray,
+                        teams: npt.NDArray[np.str_], pred_boxes: FloatArray) -> list[int]:
+        """Find shared boxes (see ``TrackerConfig.merge_iou``), give each to the track whose
+        settled team agrees with the box, mark the other track hidden; mutates ``assign`` (N,)
+        and ``matched``. Returns the indices of the shared detections."""
+        c = self.config
+        live = (TrackState.CONFIRMED, TrackState.LOST)
+        cand = [i for i, t in enumerate(self.tracks)
+                if i not in matched and t.state in live and t.frames_since_update < self.max_lost]
+        dets = np.flatnonzero(assign >= 0)
+        if not cand or len(dets) == 0:
+            return []
+        iou_cd = iou_matrix(pred_boxes[cand], xyxy[dets])
+        shared: list[int] = []
+        for r, tb in enumerate(cand):
+            k = int(np.argmax(iou_cd[r]))
+            di = int(dets[k])
+            ta = int(assign[di])
+            if iou_cd[r, k] < c.merge_iou or di in shared or self.tracks[ta].state not in live:
+                continue
+            if iou_matrix(pred_boxes[ta : ta + 1], pred_boxes[tb : tb + 1])[0, 0] < c.merge_iou:
+                continue
+            shared.append(di)
+            self.counters["merge_shared_boxes"] += 1
+            hidden = tb
+            team = str(teams[di])
+            if team in ("light", "dark"):
+                a = self.tracks[ta].majority(self.tracks[ta].team_votes, min_votes=3, min_share=0.8)
+                b = self.tracks[tb].majority(self.tracks[tb].team_votes, min_votes=3, min_share=0.8)
+                if a is not None and b is not None and a != team and b == team:
+                    assign[di] = tb
+                    matched.discard(ta)
+                    matched.add(tb)
+                    hidden = ta
+                    self.counters["merge_reassigned"] += 1
+            h = self.tracks[hidden]
+            h.merge_frame = self.frame
+            if h.rink_kf is not None and c.merge_extra_std_m > 0:
+                h.rink_kf.cov[:2, :2] += (c.merge_extra_std_m ** 2) * np.eye(2)
+        return shared
 
     @staticmethod
     def _behind(xyxy: FloatArray) -> FloatArray:

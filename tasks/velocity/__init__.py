@@ -12,6 +12,7 @@ from tasks.velocity.core import (
     estimate_track,
     estimate_tracks,
     estimate_velocities,
+    pixel_noise_px,
     speed_and_ci,
 )
 from tasks.velocity.errors import NonFinitePositionError, TrackTooShortError, UnmatchedEventError
@@ -19,7 +20,9 @@ from tasks.velocity.estimators import METHODS, VelocityConfig
 from tasks.velocity.positions import (
     FOOT_POINTS,
     bottom_centre,
+    centre_height_foot_points,
     foot_points,
+    head_anchored_foot_points,
     homography_jacobian,
     position_covariance,
     project_points,
@@ -40,12 +43,15 @@ __all__ = [
     "band_of",
     "bands_of",
     "bottom_centre",
+    "centre_height_foot_points",
     "estimate_noise_m",
     "estimate_track",
     "estimate_tracks",
     "estimate_velocities",
     "foot_points",
+    "head_anchored_foot_points",
     "homography_jacobian",
+    "pixel_noise_px",
     "position_covariance",
     "project_points",
     "robust_foot_points",

@@ -41,7 +41,12 @@ VELOCITY_COLUMNS: tuple[str, ...] = (
 #: default position noise (m) when neither H nor covariances are given and the data are too
 #: short to estimate it
 DEFAULT_SIGMA_M = 0.1
+#: ``split_jump_m`` used by :func:`estimate_velocities` when positions come from boxes + H
+DEFAULT_SPLIT_JUMP_M = 1.0
 _Z95 = 1.959963984540054
+#: foot points computed from the whole track's box history (image-edge boxes included, then
+#: dropped), rather than box by box
+_HISTORY_FOOT_POINTS = ("head_anchored", "centre_height")
 
 
 @dataclass(frozen=True)
@@ -113,6 +118,32 @@ def estimate_noise_m(frames: npt.ArrayLike, xy_m: npt.ArrayLike) -> float:
     return max(np.sqrt(var), 1e-4)
 
 
+def pixel_noise_px(
+    frames: npt.ArrayLike, uv: npt.ArrayLike, floor_px: float = 0.5, default_px: float = 2.0
+) -> FloatArray:
+    """Per-axis foot-point noise (σ_u, σ_v) in pixels of one track, from robust second
+    differences of consecutive finite points (as :func:`estimate_noise_m`, per axis).
+
+    Args:
+        frames: (N,) frame indices, increasing. uv: (N, 2) foot points (NaN = missing).
+
+    Returns:
+        (2,) σ per axis, at least ``floor_px``; ``default_px`` on both axes when fewer than
+        5 consecutive triples exist.
+    """
+    f = np.asarray(frames, dtype=np.int64)
+    p = np.asarray(uv, dtype=float).reshape(-1, 2)
+    if len(f) < 3:
+        return np.full(2, max(default_px, floor_px))
+    ok = (np.diff(f)[:-1] == 1) & (np.diff(f)[1:] == 1)
+    d2 = p[2:] - 2 * p[1:-1] + p[:-2]
+    d2 = d2[ok & np.isfinite(d2).all(axis=1)]
+    if len(d2) < 5:
+        return np.full(2, max(default_px, floor_px))
+    sig = np.sqrt(np.median(d2**2, axis=0) / (6 * 0.4549))
+    return np.asarray(np.maximum(sig, floor_px), dtype=float)
+
+
 def _calibrate(frames: IntArray, xy: FloatArray, cov: FloatArray, finite: npt.NDArray[np.bool_]) -> FloatArray:
     """Inflate modelled covariances when the track's own scatter (second differences) shows
     more noise than they predict — e.g. per-frame homography jitter the model leaves out.
@@ -128,11 +159,20 @@ def _calibrate(frames: IntArray, xy: FloatArray, cov: FloatArray, finite: npt.ND
     return cov * (sigma**2 / model_var)
 
 
-def _segments(frames: IntArray, max_gap: int) -> list[tuple[int, int]]:
-    """[start, stop) index ranges of rows whose frame gaps are ≤ max_gap missing frames."""
+def _segments(
+    frames: IntArray, max_gap: int, xy: FloatArray | None = None, fps: float = 30.0,
+    jump_m: float | None = None, max_speed_mps: float = 12.0,
+) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of rows whose frame gaps are ≤ max_gap missing frames and,
+    with ``jump_m``, whose consecutive positions ``xy`` (N, 2) move less than ``jump_m +
+    max_speed_mps · Δt`` (a longer step is a tracking identity switch, not skating)."""
     if len(frames) == 0:
         return []
-    breaks = np.flatnonzero(np.diff(frames) - 1 > max_gap) + 1
+    cut = np.diff(frames) - 1 > max_gap
+    if jump_m is not None and xy is not None and len(frames) > 1:
+        step = np.hypot(*np.diff(xy, axis=0).T)
+        cut |= step > jump_m + max_speed_mps * np.diff(frames) / fps
+    breaks = np.flatnonzero(cut) + 1
     edges = [0, *breaks.tolist(), len(frames)]
     return list(itertools.pairwise(edges))
 
@@ -226,7 +266,8 @@ def estimate_tracks(
                     f"{frames[:1].tolist()}…{frames[-1:].tolist()}); no velocity can be estimated"
                 )
             continue
-        for si, (a, b) in enumerate(_segments(frames[fin_rows], cfg.max_gap_frames)):
+        seg_ranges = _segments(frames[fin_rows], cfg.max_gap_frames, xy[fin_rows], fps, cfg.split_jump_m)
+        for si, (a, b) in enumerate(seg_ranges):
             rows_f = fin_rows[a:b]
             f0, f1 = int(frames[rows_f[0]]), int(frames[rows_f[-1]])
             grid = np.arange(f0, f1 + 1)
@@ -300,10 +341,30 @@ def _kalman_batched(
             R[j, :G] = np.where(s.observed[:, None, None], s.cov, np.eye(2))
             obs[j, :G] = s.observed
         xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=cfg.q_value)
+        if cfg.huber_k is not None:
+            xs, Ps = _huber_passes(z, R, obs, xs, Ps, fps, cfg)
         for j, si in enumerate(batch):
             G = len(segs[si].observed)
             out[si] = (xs[j, :G, :2], xs[j, :G, 2:4], Ps[j, :G, 2:4, 2:4])
     return [o for o in out if o is not None]
+
+
+def _huber_passes(
+    z: FloatArray, R: FloatArray, obs: npt.NDArray[np.bool_], xs: FloatArray, Ps: FloatArray,
+    fps: float, cfg: VelocityConfig,
+) -> tuple[FloatArray, FloatArray]:
+    """Iteratively reweighted smoothing: (B, T, 2) measurements z with covariances R (B, T, 2, 2)
+    whose Mahalanobis residual ``r`` to the smoothed position exceeds ``huber_k`` get ``R · r /
+    huber_k`` (the Huber weight ``k / r`` on the measurement's information)."""
+    assert cfg.huber_k is not None
+    k = float(cfg.huber_k)
+    for _ in range(cfg.huber_iter):
+        e = z - xs[..., :2]
+        Rinv = np.linalg.inv(R)
+        r = np.sqrt(np.maximum(np.einsum("bti,btij,btj->bt", e, Rinv, e), 0.0))
+        scale = np.where(obs & (r > k), r / k, 1.0)
+        xs, Ps = rts_smooth(z, R * scale[..., None, None], obs, 1.0 / fps, model=cfg.model, q=cfg.q_value)
+    return xs, Ps
 
 
 def estimate_track(
@@ -343,11 +404,14 @@ def estimate_velocities(
     H: npt.ArrayLike | None = None,
     reproj_rmse_m: npt.ArrayLike | None = None,
     sigma_px: float = 2.0,
-    foot_point: str = "bottom_centre",
+    foot_point: str | None = None,
     image_wh: tuple[int, int] | None = None,
     border_px: float = 2.0,
     short_tracks: str = "nan",
     nan_positions: str = "gap",
+    pixel_noise: str = "fixed",
+    sigma_floor_px: float = 0.5,
+    skip_interpolated: bool = False,
     **params: Any,
 ) -> pd.DataFrame:
     """Velocities for every track of a tracks table (docs/CONTRACTS.md §4 → §5).
@@ -361,20 +425,35 @@ def estimate_velocities(
             positions are re-projected from the chosen foot point and the uncertainty comes
             from ``sigma_px`` through the local Jacobian plus ``reproj_rmse_m`` (F,). Without
             it, x_m / y_m are used as given and the noise is estimated from each track.
-        foot_point: ``bottom_centre`` (published), ``robust`` (stride-compensated) or
-            ``tracker`` (the table's foot_u_px / foot_v_px).
+        foot_point: None (default: ``centre_height`` with ``H``, else the table's x_m / y_m),
+            ``bottom_centre`` (published), ``robust`` (stride-compensated),
+            ``head_anchored`` (box top + the track's box height, averaged with the bottom;
+            :func:`tasks.velocity.positions.head_anchored_foot_points`) or ``tracker`` (the
+            table's foot_u_px / foot_v_px).
+        pixel_noise: ``fixed`` — isotropic ``sigma_px`` for every foot point; ``track`` — per
+            track, σ_u and σ_v (px) measured from the foot points' own second differences
+            (:func:`pixel_noise_px`, at least ``sigma_floor_px``), so the measurement
+            covariance ``J diag(σ_u², σ_v²) Jᵀ`` follows both the detector's jitter per axis
+            and each frame's homography.
+        skip_interpolated: treat rows the tracker filled in (``interpolated`` true) as missing
+            frames (the smoother bridges them) rather than as measurements.
         image_wh: (width, height) px; with it, boxes cut by the left, right or bottom image
             edge (within ``border_px``) give no foot point (treated as missing frames): the
             skates are outside the picture, so the box bottom is not the contact point.
         short_tracks: ``nan`` (rows kept with NaN velocity, band ``unknown``) or ``raise``.
         nan_positions: ``gap`` (NaN rows are missing frames) or ``raise``.
         **params: :class:`VelocityConfig` fields (window_frames, polyorder, cutoff_hz, order,
-            model, q, max_gap_frames).
+            model, q, max_gap_frames, huber_k, split_jump_m). With ``H`` (positions from the
+            detector's boxes) ``split_jump_m`` defaults to :data:`DEFAULT_SPLIT_JUMP_M`: a
+            track is split where it jumps further than skating allows (an identity switch).
 
     Returns:
         DataFrame with :data:`VELOCITY_COLUMNS` (``segment`` extends the contract), one row
         per input row, sorted by track_id, frame.
     """
+    if H is not None:
+        params.setdefault("split_jump_m", DEFAULT_SPLIT_JUMP_M)
+    foot_point = foot_point or ("centre_height" if H is not None else "bottom_centre")
     cfg = VelocityConfig(method=method, **params)
     if short_tracks not in ("nan", "raise"):
         raise InvalidArgumentError("short_tracks", short_tracks, "nan, raise")
@@ -399,6 +478,8 @@ def estimate_velocities(
             )
     elif foot_point != "bottom_centre":
         raise InvalidArgumentError("foot_point", foot_point, "bottom_centre when H is not given")
+    if pixel_noise not in ("fixed", "track"):
+        raise InvalidArgumentError("pixel_noise", pixel_noise, "fixed, track")
     rmse = None if reproj_rmse_m is None else np.asarray(reproj_rmse_m, dtype=float).reshape(-1)
     if rmse is not None and Hs is not None and len(rmse) != len(Hs):
         raise VelocityError(f"reproj_rmse_m has {len(rmse)} frames, H has {len(Hs)}")
@@ -417,15 +498,25 @@ def estimate_velocities(
                 _check_columns(g, ("x1", "y1", "x2", "y2"), f"tracks (foot_point='{foot_point}')")
                 boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
                 ok = np.isfinite(boxes).all(axis=1)
+                if skip_interpolated and "interpolated" in g.columns:
+                    ok &= ~g["interpolated"].fillna(False).to_numpy(dtype=bool)
+                uv = np.full((len(g), 2), np.nan)
+                if foot_point in _HISTORY_FOOT_POINTS and ok.any():
+                    # the box-height history runs over every finite box, cut ones included
+                    uv[ok] = foot_points(boxes[ok], foot_point)
                 if image_wh is not None:
                     ok &= ~_cut_by_border(boxes, image_wh, border_px)
-                uv = np.full((len(g), 2), np.nan)
-                if ok.any():
+                if foot_point in _HISTORY_FOOT_POINTS:
+                    uv[~ok] = np.nan
+                elif ok.any():
                     uv[ok] = foot_points(boxes[ok], foot_point)
             Hf = Hs[fr]
             xy = project_points(Hf, uv)
             J = homography_jacobian(Hf, uv)
-            cov: npt.ArrayLike | None = position_covariance(J, sigma_px, None if rmse is None else rmse[fr])
+            sig: float | FloatArray = sigma_px
+            if pixel_noise == "track":
+                sig = pixel_noise_px(fr, uv, floor_px=sigma_floor_px, default_px=sigma_px)
+            cov: npt.ArrayLike | None = position_covariance(J, sig, None if rmse is None else rmse[fr])
         else:
             xy = g[["x_m", "y_m"]].to_numpy(dtype=float)
             if image_wh is not None and all(c in g.columns for c in ("x1", "y1", "x2", "y2")):

@@ -39,13 +39,21 @@ class VelocityConfig:
             default the odd number nearest 0.7 s). Ignored by ``butter`` and ``kalman``.
         polyorder: Savitzky–Golay polynomial order.
         cutoff_hz, order: Butterworth low-pass.
-        model: Kalman motion model ``ca`` (constant acceleration, default) or ``cv``; ``q``
-            its process-noise spectral density (m²/s⁵ for ca, default 10; m²/s³ for cv,
-            default 1) — tuned on the oracle's study3 and game clips (docs/benchmarks/velocity.md).
+        model: Kalman motion model ``cv`` (constant velocity, default) or ``ca`` (constant
+            acceleration); ``q`` its process-noise spectral density (m²/s³ for cv, default 0.3;
+            m²/s⁵ for ca, default 10) — tuned from pixels on the oracle's tuning clips (study3
+            seed 2, game seed 9107; docs/benchmarks/velocity.md).
         max_gap_frames: missing frames bridged inside a segment (interpolated for the linear
             filters, predicted by the Kalman filter); a longer gap splits the track.
         calibrate_noise: inflate given position covariances to the track's measured scatter
             (robust second differences) where that is larger (see ``core._calibrate``).
+        huber_k: Kalman only: None (plain smoother) or the Huber threshold in standard
+            deviations (default None: measured neutral once tracks are split at jumps); measurements whose normalised residual ``r`` exceeds it get their
+            covariance scaled by ``r / huber_k`` and the segment is smoothed again
+            (``huber_iter`` passes) — robust to occlusion and mis-detection outliers.
+        split_jump_m: None, or split a track where one step between consecutive measured
+            frames exceeds this many metres plus 12 m/s × the step's time (a tracking identity
+            switch): each side is smoothed on its own instead of across the jump.
     """
 
     method: str = "kalman"
@@ -53,10 +61,13 @@ class VelocityConfig:
     polyorder: int = 2
     cutoff_hz: float = 1.5
     order: int = 2
-    model: str = "ca"
+    model: str = "cv"
     q: float | None = None
     max_gap_frames: int = 30
     calibrate_noise: bool = True
+    huber_k: float | None = None
+    huber_iter: int = 2
+    split_jump_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -86,13 +97,19 @@ class VelocityConfig:
             raise InvalidArgumentError("q", self.q, "> 0")
         if self.max_gap_frames < 0:
             raise InvalidArgumentError("max_gap_frames", self.max_gap_frames, "≥ 0")
+        if self.huber_k is not None and not self.huber_k > 0:
+            raise InvalidArgumentError("huber_k", self.huber_k, "None or > 0")
+        if self.split_jump_m is not None and not self.split_jump_m > 0:
+            raise InvalidArgumentError("split_jump_m", self.split_jump_m, "None or > 0")
+        if not 1 <= self.huber_iter <= 10:
+            raise InvalidArgumentError("huber_iter", self.huber_iter, "1..10")
 
     @property
     def q_value(self) -> float:
         """The process-noise density in use (the model's default when ``q`` is None)."""
         if self.q is not None:
             return float(self.q)
-        return 10.0 if self.model == "ca" else 1.0
+        return 10.0 if self.model == "ca" else 0.3
 
     def window_for(self, fps: float) -> int:
         """The window length in frames this config uses at ``fps`` (0 for the Kalman smoother,

@@ -8,6 +8,13 @@ The foot point is the image point taken as the skate contact with the ice. Two c
   towards it. Three candidates are considered — the bottom-centre and the points half a
   median width in from either side (``x1 + w/2``, ``x2 − w/2``) — and the one closest to the
   track's local trend (median of the neighbouring chosen points) is kept. ``v`` stays ``y2``.
+* ``head_anchored`` — per track, the box top plus the track's recent box height stands in for a
+  hidden bottom, and is averaged with ``y2`` where the bottom is seen
+  (:func:`head_anchored_foot_points`; shared with the impacts stage).
+* ``centre_height`` — per track, the box centre plus half the track's smoothed (centred running
+  median) box height; top + smoothed height where the bottom is hidden
+  (:func:`centre_height_foot_points`). From the detector's boxes this is the steadiest choice
+  measured (docs/benchmarks/velocity.md).
 """
 
 from __future__ import annotations
@@ -22,8 +29,8 @@ from tasks.velocity.errors import NonFinitePositionError
 from tasks.velocity.errors import VelocityArgumentError as InvalidArgumentError
 
 FloatArray = npt.NDArray[np.float64]
-FootPoint = Literal["bottom_centre", "robust"]
-FOOT_POINTS: tuple[str, ...] = ("bottom_centre", "robust", "tracker")
+FootPoint = Literal["bottom_centre", "robust", "head_anchored", "centre_height"]
+FOOT_POINTS: tuple[str, ...] = ("bottom_centre", "robust", "head_anchored", "centre_height", "tracker")
 
 
 def bottom_centre(xyxy: npt.ArrayLike) -> FloatArray:
@@ -62,12 +69,96 @@ def robust_foot_points(xyxy: npt.ArrayLike, window: int = 15) -> FloatArray:
     return np.stack([u, b[:, 3]], axis=1)
 
 
+def head_anchored_foot_points(
+    xyxy: npt.ArrayLike, ref_frames: int = 15, shrink_tol: float = 0.1, mode: str = "average"
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Foot points from the box top plus the track's recent box height, for ONE track.
+
+    Per row in frame order, ``h_ref`` is the median box height over the last ``ref_frames``
+    rows whose bottom was judged visible. A row whose height is below ``(1 − shrink_tol) ·
+    h_ref`` has a hidden bottom (boards, another body) and its foot row is ``y1 + h_ref``; with
+    ``mode='average'`` visible rows use the mean of ``y2`` and ``y1 + h_ref`` (two independent
+    edge measurements: less jitter), with ``mode='hidden_only'`` they keep ``y2``. ``u`` is the
+    box centre. Non-finite boxes give NaN points.
+
+    Args:
+        xyxy: (N, 4) boxes x1, y1, x2, y2 of one track, sorted by frame.
+
+    Returns:
+        ((N, 2) foot points (u, v) in pixels; (N,) whether the row's bottom was judged hidden).
+    """
+    if mode not in ("average", "hidden_only"):
+        raise InvalidArgumentError("mode", mode, "average, hidden_only")
+    if not 0 < shrink_tol < 1 or ref_frames < 1:
+        raise InvalidArgumentError(
+            "shrink_tol/ref_frames", (shrink_tol, ref_frames), "shrink_tol in (0, 1), ref_frames ≥ 1"
+        )
+    b = np.asarray(xyxy, dtype=float).reshape(-1, 4)
+    foot_v = b[:, 3].copy()
+    hidden = np.zeros(len(b), dtype=bool)
+    h = b[:, 3] - b[:, 1]
+    recent: list[float] = []
+    for i in range(len(b)):
+        if not np.isfinite(h[i]):
+            continue
+        if not recent:
+            recent.append(float(h[i]))
+            continue
+        h_ref = float(np.median(recent[-ref_frames:]))
+        if h[i] < (1.0 - shrink_tol) * h_ref:
+            hidden[i] = True
+            foot_v[i] = b[i, 1] + h_ref
+        else:
+            if mode == "average":
+                foot_v[i] = 0.5 * (b[i, 3] + b[i, 1] + h_ref)
+            recent.append(float(h[i]))
+    return np.stack([(b[:, 0] + b[:, 2]) / 2.0, foot_v], axis=1), hidden
+
+
+def centre_height_foot_points(
+    xyxy: npt.ArrayLike, window: int = 31, shrink_tol: float = 0.2
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Foot points from the box centre plus half the track's smoothed box height, ONE track.
+
+    A detector's top and bottom edges err in opposite directions (the box "breathes": on the
+    oracle's clips the two edges' errors correlate at −0.46), so the box centre is steadier
+    than either edge, and the height changes slowly. Per track, ``h̃`` is the centred running
+    median of the box height over ``window`` rows; the foot row is ``(y1 + y2) / 2 + h̃ / 2``,
+    except where the box is shorter than ``(1 − shrink_tol) · h̃`` (the bottom is hidden by the
+    boards or another body), where it is ``y1 + h̃``. ``u`` is the box centre.
+
+    Args:
+        xyxy: (N, 4) finite boxes x1, y1, x2, y2 of one track, sorted by frame.
+
+    Returns:
+        ((N, 2) foot points (u, v) in pixels; (N,) whether the row's bottom was judged hidden).
+    """
+    b = np.asarray(xyxy, dtype=float).reshape(-1, 4)
+    if not np.isfinite(b).all():
+        raise NonFinitePositionError("centre_height_foot_points: boxes contain NaN/inf")
+    if window < 1 or not 0 < shrink_tol < 1:
+        raise InvalidArgumentError("window/shrink_tol", (window, shrink_tol), "window ≥ 1, shrink_tol in (0, 1)")
+    n = len(b)
+    if n == 0:
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool)
+    h = b[:, 3] - b[:, 1]
+    h_s = median_filter(h, size=min(window, n) | 1, mode="reflect")
+    hidden = h < (1.0 - shrink_tol) * h_s
+    v = np.where(hidden, b[:, 1] + h_s, (b[:, 1] + b[:, 3]) / 2.0 + h_s / 2.0)
+    return np.stack([(b[:, 0] + b[:, 2]) / 2.0, v], axis=1), np.asarray(hidden, dtype=bool)
+
+
 def foot_points(xyxy: npt.ArrayLike, method: str = "bottom_centre", window: int = 15) -> FloatArray:
-    """(N, 4) boxes of one track (frame order) → (N, 2) foot points by the named method."""
+    """(N, 4) boxes of one track (frame order) → (N, 2) foot points by the named method
+    (:data:`FOOT_POINTS` except ``tracker``, which reads the tracks table's own columns)."""
     if method == "bottom_centre":
         return bottom_centre(xyxy)
     if method == "robust":
         return robust_foot_points(xyxy, window=window)
+    if method == "head_anchored":
+        return head_anchored_foot_points(xyxy, ref_frames=window)[0]
+    if method == "centre_height":
+        return centre_height_foot_points(xyxy)[0]
     raise InvalidArgumentError("foot point", method, ", ".join(FOOT_POINTS))
 
 
@@ -106,17 +197,18 @@ def homography_jacobian(H: npt.ArrayLike, uv: npt.ArrayLike) -> FloatArray:
 
 
 def position_covariance(
-    J: npt.ArrayLike, sigma_px: float, reproj_rmse_m: npt.ArrayLike | None = None
+    J: npt.ArrayLike, sigma_px: float | npt.ArrayLike, reproj_rmse_m: npt.ArrayLike | None = None
 ) -> FloatArray:
     """(N, 2, 2) position covariance in m² from pixel noise and homography quality.
 
-    ``σ_px² · J Jᵀ`` (isotropic pixel noise of the foot point pushed through the local
-    Jacobian) plus ``rmse² · I / 2`` per frame for the homography's own error (the RMSE of a
+    ``J diag(σ_u², σ_v²) Jᵀ`` (the foot point's pixel noise pushed through the local
+    Jacobian; ``sigma_px`` one σ for both axes, or (σ_u, σ_v), or (N, 2) per point) plus ``rmse² · I / 2`` per frame for the homography's own error (the RMSE of a
     2-D residual split over both axes), treated as independent between frames (conservative
     for stabilised homographies, whose error is largely a slow bias that cancels in velocity).
     """
     Jm = np.asarray(J, dtype=float).reshape(-1, 2, 2)
-    cov = sigma_px**2 * np.einsum("nij,nkj->nik", Jm, Jm)
+    sig = np.broadcast_to(np.asarray(sigma_px, dtype=float), (len(Jm), 2))
+    cov = np.einsum("nij,nj,nkj->nik", Jm, sig**2, Jm)
     if reproj_rmse_m is not None:
         r = np.nan_to_num(np.asarray(reproj_rmse_m, dtype=float).reshape(-1), nan=0.0)
         cov = cov + (r**2 / 2.0)[:, None, None] * np.eye(2)[None]

@@ -229,8 +229,11 @@ def test_a_box_hidden_behind_a_nearer_body_is_left_out_of_the_pre_impact_fit() -
     ev = pd.DataFrame([{"game_id": "g1", "frame": c, "player_a_track_id": 1, "player_b_track_id": 2}])
     imp, _ = _run(tracks, upstream_events=ev, candidates=False)
     assert imp.closing_velocity_mps.iloc[0] == pytest.approx(7.0, abs=0.2)
-    bad, _ = _run(tracks, upstream_events=ev, candidates=False, occlusion_iou=1.0)
+    bad, _ = _run(tracks, upstream_events=ev, candidates=False, occlusion_iou=1.0, pre_loss="linear")
     assert abs(bad.closing_velocity_mps.iloc[0] - 7.0) > 0.5
+    # the default robust (Huber) line copes with the garbage even without the masking
+    robust, _ = _run(tracks, upstream_events=ev, candidates=False, occlusion_iou=1.0)
+    assert robust.closing_velocity_mps.iloc[0] == pytest.approx(7.0, abs=0.3)
 
 
 def test_overlapping_boxes_flag_a_contact_whose_foot_points_stay_apart() -> None:

@@ -1,0 +1,51 @@
+"""Localisation benchmark (``benchmarks/homography.py``) with RinkNet's geometry-guided second
+landmark pass switched on or off, so that both run on the same code, clips and seeds.
+
+    .venv/bin/python benchmarks/landmark_homography.py --landmark-refine before --detector default --seeds 1001 1002 1003 --frames 150
+    .venv/bin/python benchmarks/landmark_homography.py --landmark-refine off --detector default --seeds 1001 1002 1003 --frames 150
+    .venv/bin/python benchmarks/landmark_homography.py --landmark-refine on --detector default --seeds 1001 1002 1003 --frames 150
+
+``before``: the original peak decoder (no 3×3 sub-pixel mean, no second pass); ``off``: the
+sub-pixel decoder without the second pass; ``on``: the default (both).
+
+Every other argument goes to ``benchmarks/homography.py`` unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+for p in (ROOT, ROOT / "benchmarks"):
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+import homography as bench  # noqa: E402
+
+from tasks.detection.base import get_landmark_detector  # noqa: E402
+from tasks.detection.rinknet import DecodeConfig  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--landmark-refine", choices=("before", "off", "on"), required=True)
+    args, rest = ap.parse_known_args(argv)
+    flag = args.landmark_refine == "on"
+
+    def detector(name: str = "default", **kw: object) -> object:
+        if name in ("default", "rinknet_torch"):
+            kw.setdefault("landmark_refine", flag)
+            if args.landmark_refine == "before":
+                kw.setdefault("decode", DecodeConfig(landmark_subpixel=False))
+        return get_landmark_detector(name, **kw)
+
+    bench.get_landmark_detector = functools.update_wrapper(detector, get_landmark_detector)  # type: ignore[assignment]
+    print(f"landmark_refine={args.landmark_refine}")
+    return int(bench.main(rest))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,324 @@
+"""Second-stage person refiner: re-classifies and tightens every detector box from a crop of the
+full-resolution frame.
+
+RinkNet sees the frame at 640×352, where goalie vs player and light vs dark are hard to tell
+(docs/benchmarks/detection.md). The refiner cuts, for every person box, the box expanded by
+``margin`` on each side from the **full-resolution** frame (padded with black beyond the image),
+resizes it to ``crop_w × crop_h`` and runs one tiny network (:mod:`tasks.detection.refine_model`,
+shipped as ``models/refiner.onnx``) over all crops of a batch of frames in one onnxruntime call.
+It returns class probabilities over the person classes plus background, and edge corrections.
+
+Decoding (:func:`apply_refinement`): class = the most probable person class; score =
+``det_score ** det_power × p(class)`` (background probability lowers it), boxes moved by the
+predicted edge deltas; boxes whose score falls below ``keep_threshold`` are dropped and the
+result goes through the usual class-aware NMS + cross-class de-duplication.
+
+``models/refiner.json`` is the manifest (architecture, sha256 of both weight files, the RinkNet
+weights it was trained against, training command and figures).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from tasks.detection.base import Frame
+from tasks.detection.postprocess import PostprocessConfig, postprocess
+from tasks.detection.rinknet import MODELS_DIR, sha256_file
+from tasks.detection.types import PERSON_CLASSES, DetectionError, Detections
+from tasks.errors import InvalidArgumentError, ModelError
+
+REFINER_MANIFEST = "refiner.json"
+REFINER_WEIGHTS = "refiner.safetensors"
+REFINER_ONNX = "refiner.onnx"
+
+
+# --- crop geometry ---------------------------------------------------------------------------
+
+
+def crop_regions(xyxy: npt.ArrayLike, margin: float) -> npt.NDArray[np.int64]:
+    """Integer crop windows (N, 4) x0, y0, x1, y1 (pixel edges, may extend beyond the image):
+    each box (N, 4) expanded by ``margin`` × its width/height on every side, rounded outwards,
+    at least 2 px on each axis."""
+    b = np.asarray(xyxy, np.float64).reshape(-1, 4)
+    if not np.isfinite(b).all():
+        raise DetectionError(f"crop_regions: boxes must be finite; got {b[~np.isfinite(b).all(axis=1)][:3].tolist()}")
+    w = np.maximum(b[:, 2] - b[:, 0], 1.0)
+    h = np.maximum(b[:, 3] - b[:, 1], 1.0)
+    x0 = np.floor(b[:, 0] - margin * w)
+    y0 = np.floor(b[:, 1] - margin * h)
+    x1 = np.maximum(np.ceil(b[:, 2] + margin * w), x0 + 2)
+    y1 = np.maximum(np.ceil(b[:, 3] + margin * h), y0 + 2)
+    return np.stack([x0, y0, x1, y1], axis=1).astype(np.int64)
+
+
+def extract_crops(
+    frame: Frame, regions: npt.NDArray[np.int64], crop_wh: tuple[int, int]
+) -> npt.NDArray[np.uint8]:
+    """Crops (N, crop_h, crop_w, 3) uint8 of ``frame`` (H, W, 3) uint8 over ``regions`` (N, 4)
+    from :func:`crop_regions`; the parts outside the image are black. Shrinking uses area
+    interpolation, enlarging bilinear (both map pixel edges linearly: crop [0, crop_w] ↔
+    region [x0, x1])."""
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+        raise DetectionError(f"extract_crops: frame must be (H, W, 3) uint8; got {frame.shape} {frame.dtype}")
+    regions = np.asarray(regions, np.int64).reshape(-1, 4)
+    cw, ch = crop_wh
+    H, W = frame.shape[:2]
+    out = np.zeros((len(regions), ch, cw, 3), np.uint8)
+    for i, (x0, y0, x1, y1) in enumerate(regions.tolist()):
+        rw, rh = x1 - x0, y1 - y0
+        if rw <= 0 or rh <= 0:
+            raise DetectionError(f"extract_crops: empty region {i}: {(x0, y0, x1, y1)}")
+        ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+        if ix1 <= ix0 or iy1 <= iy0:
+            continue  # wholly outside the image: stays black
+        patch = frame[iy0:iy1, ix0:ix1]
+        if (ix0, iy0, ix1, iy1) != (x0, y0, x1, y1):
+            patch = np.asarray(
+                cv2.copyMakeBorder(patch, iy0 - y0, y1 - iy1, ix0 - x0, x1 - ix1, cv2.BORDER_CONSTANT, value=(0, 0, 0)),
+                np.uint8,
+            )
+        interp = cv2.INTER_AREA if (rw >= cw and rh >= ch) else cv2.INTER_LINEAR
+        out[i] = cv2.resize(patch, (cw, ch), interpolation=interp)
+    return out
+
+
+def box_deltas(det_xyxy: npt.ArrayLike, true_xyxy: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """Edge deltas (N, 4) that move ``det_xyxy`` onto ``true_xyxy`` (both (N, 4)): x edges in
+    units of the detector box's width, y edges in units of its height (inverse of
+    :func:`apply_deltas`)."""
+    d = np.asarray(det_xyxy, np.float64).reshape(-1, 4)
+    t = np.asarray(true_xyxy, np.float64).reshape(-1, 4)
+    wh = np.maximum(np.stack([d[:, 2] - d[:, 0], d[:, 3] - d[:, 1]] * 2, axis=1), 1.0)
+    return ((t - d) / wh).astype(np.float32)
+
+
+def apply_deltas(det_xyxy: npt.ArrayLike, delta: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """Boxes (N, 4) moved by edge deltas (N, 4) (see :func:`box_deltas`)."""
+    d = np.asarray(det_xyxy, np.float64).reshape(-1, 4)
+    wh = np.maximum(np.stack([d[:, 2] - d[:, 0], d[:, 3] - d[:, 1]] * 2, axis=1), 1.0)
+    return (d + np.asarray(delta, np.float64).reshape(-1, 4) * wh).astype(np.float32)
+
+
+# --- decoding --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """How refiner outputs become detections.
+
+    Attributes:
+        det_power: final score = ``det_score ** det_power × p(class)`` (0: the refiner alone).
+        keep_threshold: boxes whose final score is below it are dropped.
+        refine_boxes: move the box edges by the predicted deltas.
+        max_delta: deltas are clipped to ± this (share of the box size).
+        post: NMS / cross-class de-duplication after refinement.
+    """
+
+    det_power: float = 0.5
+    keep_threshold: float = 0.05
+    refine_boxes: bool = True
+    max_delta: float = 0.5
+    post: PostprocessConfig = field(default_factory=lambda: PostprocessConfig(score_threshold=0.0))
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.det_power <= 4.0:
+            raise InvalidArgumentError("det_power", self.det_power, "a number in [0, 4]")
+        if not 0.0 <= self.keep_threshold < 1.0:
+            raise InvalidArgumentError("keep_threshold", self.keep_threshold, "a number in [0, 1)")
+        if not 0.0 < self.max_delta <= 2.0:
+            raise InvalidArgumentError("max_delta", self.max_delta, "a number in (0, 2]")
+
+
+def apply_refinement(
+    det: Detections,
+    prob: npt.NDArray[np.float32],
+    delta: npt.NDArray[np.float32],
+    image_wh: tuple[int, int],
+    cfg: RefineConfig,
+) -> Detections:
+    """One frame: detector boxes ``det`` (N) + refiner outputs ``prob`` (N, C + 1; last column
+    background) and ``delta`` (N, 4) → refined :class:`Detections` (same class vocabulary)."""
+    n_cls = len(det.class_names)
+    prob = np.asarray(prob, np.float32)
+    delta = np.asarray(delta, np.float32)
+    if prob.shape != (len(det), n_cls + 1):
+        raise DetectionError(f"refiner prob: expected shape {(len(det), n_cls + 1)}, got {prob.shape}")
+    if delta.shape != (len(det), 4):
+        raise DetectionError(f"refiner delta: expected shape {(len(det), 4)}, got {delta.shape}")
+    if len(det) == 0:
+        return det
+    cls = np.argmax(prob[:, :n_cls], axis=1).astype(np.int32)
+    p_cls = prob[np.arange(len(det)), cls]
+    score = np.power(det.score.astype(np.float64), cfg.det_power) * p_cls
+    xyxy = det.xyxy
+    if cfg.refine_boxes:
+        xyxy = apply_deltas(det.xyxy, np.clip(delta, -cfg.max_delta, cfg.max_delta))
+        W, H = image_wh
+        xyxy[:, [0, 2]] = xyxy[:, [0, 2]].clip(0, W)
+        xyxy[:, [1, 3]] = xyxy[:, [1, 3]].clip(0, H)
+        xyxy[:, 2] = np.maximum(xyxy[:, 2], xyxy[:, 0] + 1.0)
+        xyxy[:, 3] = np.maximum(xyxy[:, 3], xyxy[:, 1] + 1.0)
+    keep = np.flatnonzero(score >= cfg.keep_threshold)
+    out = Detections(xyxy[keep], np.clip(score[keep], 0, 1), cls[keep], det.class_names)
+    return postprocess(out, cfg.post)
+
+
+# --- model files and runtime -----------------------------------------------------------------
+
+
+def load_refiner_manifest(model_dir: str | Path | None = None) -> dict[str, Any]:
+    """Read ``refiner.json`` from ``model_dir`` (default: the repository's ``models/``)."""
+    d = Path(model_dir) if model_dir is not None else MODELS_DIR
+    path = d / REFINER_MANIFEST
+    if not path.is_file():
+        raise ModelError(f"refiner manifest {path} not found (expected {REFINER_MANIFEST} in {d}; "
+                         "train it with `rinkflow train --stage refiner` or pass refine=False)")
+    try:
+        manifest: dict[str, Any] = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"refiner manifest {path}: invalid JSON ({exc})") from exc
+    for key in ("config", "sha256"):
+        if key not in manifest:
+            raise ModelError(f"refiner manifest {path}: missing key {key!r}; found {sorted(manifest)}")
+    return manifest
+
+
+def verified_refiner_path(model_dir: str | Path | None, name: str) -> Path:
+    """Path of refiner file ``name`` after checking its sha256 against ``refiner.json``."""
+    d = Path(model_dir) if model_dir is not None else MODELS_DIR
+    manifest = load_refiner_manifest(d)
+    expected = manifest["sha256"].get(name)
+    path = d / name
+    if expected is None:
+        raise ModelError(f"refiner manifest in {d} lists no checksum for {name}; lists {sorted(manifest['sha256'])}")
+    if not path.is_file():
+        raise ModelError(f"refiner model file {path} not found")
+    actual = sha256_file(path)
+    if actual != expected:
+        raise ModelError(f"refiner model file {path}: sha256 {actual} does not match the manifest's {expected}")
+    return path
+
+
+class _OrtRefiner:
+    def __init__(self, onnx_path: Path, num_threads: int | None) -> None:
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        if num_threads:
+            so.intra_op_num_threads = num_threads
+            so.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+        except Exception as exc:
+            raise ModelError(f"refiner model file {onnx_path}: onnxruntime cannot load it ({exc})") from exc
+        self.input_name = self.session.get_inputs()[0].name
+
+    def __call__(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        prob, delta = self.session.run(None, {self.input_name: crops})
+        return np.asarray(prob, np.float32), np.asarray(delta, np.float32)
+
+
+class _TorchRefiner:
+    def __init__(self, net: Any) -> None:
+        import torch
+
+        from tasks.detection.refine_model import RefinerExport
+
+        self.torch = torch
+        self.graph = RefinerExport(net.eval()).eval()
+
+    def __call__(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        with self.torch.inference_mode():
+            prob, delta = self.graph(self.torch.from_numpy(np.ascontiguousarray(crops)))
+        return prob.numpy().astype(np.float32), delta.numpy().astype(np.float32)
+
+
+_CACHE: dict[tuple[str, int | None], tuple[_OrtRefiner, dict[str, Any]]] = {}
+_LOCK = threading.Lock()
+
+
+class Refiner:
+    """Runs the shipped refiner over detector boxes.
+
+    Args:
+        model_dir: folder with ``refiner.json`` and ``refiner.onnx`` (default: ``models/``).
+        num_threads: onnxruntime intra-op threads (default 1, as RinkNet).
+        config: decoding (see :class:`RefineConfig`; default: the manifest's measured choice).
+        net: an in-memory torch :class:`~tasks.detection.refine_model.PersonRefiner` (training;
+            skips the files).
+        max_batch: crops per runtime call.
+    """
+
+    def __init__(
+        self,
+        model_dir: str | Path | None = None,
+        num_threads: int | None = 1,
+        config: RefineConfig | None = None,
+        net: Any = None,
+        max_batch: int = 512,
+    ) -> None:
+        if max_batch < 1:
+            raise InvalidArgumentError("max_batch", max_batch, "an integer >= 1")
+        self.max_batch = max_batch
+        self.runner: _OrtRefiner | _TorchRefiner
+        manifest: dict[str, Any]
+        if net is not None:
+            self.runner = _TorchRefiner(net)
+            arch = net.config.to_dict()
+            manifest = {}
+        else:
+            d = Path(model_dir) if model_dir is not None else MODELS_DIR
+            key = (str(d.resolve()), num_threads)
+            with _LOCK:
+                if key not in _CACHE:
+                    m = load_refiner_manifest(d)
+                    _CACHE[key] = (_OrtRefiner(verified_refiner_path(d, REFINER_ONNX), num_threads), m)
+                self.runner, manifest = _CACHE[key]
+            arch = manifest["config"]
+        self.crop_wh = (int(arch["crop_w"]), int(arch["crop_h"]))
+        self.margin = float(arch["margin"])
+        self.n_classes = int(arch["n_classes"])
+        if self.n_classes != len(PERSON_CLASSES):
+            raise ModelError(f"refiner has {self.n_classes} classes; expected {len(PERSON_CLASSES)} ({PERSON_CLASSES})")
+        self.config = config or RefineConfig(**manifest.get("decode", {}))
+
+    def crops(self, frame: Frame, det: Detections) -> npt.NDArray[np.uint8]:
+        """Crops (N, crop_h, crop_w, 3) uint8 of one frame's boxes."""
+        return extract_crops(frame, crop_regions(det.xyxy, self.margin), self.crop_wh)
+
+    def predict(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        """Crops (N, crop_h, crop_w, 3) uint8 → prob (N, C + 1), delta (N, 4), ``max_batch`` at a time."""
+        cw, ch = self.crop_wh
+        if crops.ndim != 4 or crops.shape[1:] != (ch, cw, 3) or crops.dtype != np.uint8:
+            raise DetectionError(f"refiner crops must be (N, {ch}, {cw}, 3) uint8; got {crops.shape} {crops.dtype}")
+        if len(crops) == 0:
+            return np.zeros((0, self.n_classes + 1), np.float32), np.zeros((0, 4), np.float32)
+        probs, deltas = [], []
+        for b0 in range(0, len(crops), self.max_batch):
+            p, d = self.runner(np.ascontiguousarray(crops[b0 : b0 + self.max_batch]))
+            probs.append(p)
+            deltas.append(d)
+        return np.concatenate(probs), np.concatenate(deltas)
+
+    def refine(self, frames: Sequence[Frame], detections: Sequence[Detections]) -> list[Detections]:
+        """Refine each frame's detections; all crops of ``frames`` go through one runtime call
+        (``max_batch`` permitting). ``frames`` are the full-resolution images the boxes refer to."""
+        if len(frames) != len(detections):
+            raise DetectionError(f"refine: {len(frames)} frames but {len(detections)} detection sets")
+        crops = [self.crops(f, d) for f, d in zip(frames, detections, strict=True)]
+        counts = [len(c) for c in crops]
+        cw, ch = self.crop_wh
+        prob, delta = self.predict(np.concatenate(crops) if crops else np.zeros((0, ch, cw, 3), np.uint8))
+        out = []
+        for f, d, s, e in zip(frames, detections, np.cumsum([0, *counts[:-1]]), np.cumsum(counts), strict=True):
+            out.append(apply_refinement(d, prob[s:e], delta[s:e], (f.shape[1], f.shape[0]), self.config))
+        return out

@@ -1,0 +1,386 @@
+"""Offline track splitting: cut a track where the evidence says its identity changed, so that
+stitching (:mod:`tasks.tracking.stitching`) can re-link the pieces and a swap of two people
+becomes two correct links instead of two wrong tracks.
+
+Evidence, each optional (a threshold of 0 disables it):
+
+* **class change** — the per-row detector classes (``light``/``dark`` for players and goalies,
+  ``referee`` for referees) change from one settled majority to another. Found by binary
+  segmentation: the cut that most increases the categorical log-likelihood of the label
+  sequence, kept when both sides have ≥ ``min_segment_rows`` labelled rows, different
+  majorities, each side's majority class makes ≤ 1 − ``min_class_share`` of the other side,
+  and the gain is ≥ ``min_class_llr`` nats; then both sides are searched again. Isolated class flips of the detector do not cut.
+* **appearance jump** — the cosine distance between the mean feature of the
+  ``appearance_window`` rows before and after a row is ≥ ``appearance_jump`` (and the largest
+  of the track).
+* **rink jump** — consecutive rows whose foot points lie further apart on the ice than
+  ``rink_slack_m + rink_max_speed_mps · Δt`` (no skater moves that fast).
+
+A track is cut into fragments at the union of the cuts; the first fragment keeps its
+``track_id``, later fragments get new ids above every existing id.
+
+Before cutting, :func:`swap_crossed_rows` repairs frames where two bunched tracks of different
+settled classes hold each other's boxes (each box labelled the *other* track's class), and
+:func:`reassign_shared_rows` repairs short take-overs at merges: a box that
+another track *B* should have had (B has a gap of ≤ ``shared_max_gap`` frames there, B's
+interpolated box overlaps it by IoU ≥ ``shared_iou``) and whose class is B's settled class but
+not its own track's is moved to B; its own track then has a gap that interpolation fills.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from tasks.errors import InvalidArgumentError
+from tasks.tracking.errors import TrackingInputError
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Splitting parameters (defaults measured on oracle tuning seeds 1–9, docs/benchmarks/tracking.md).
+
+    Attributes:
+        min_segment_rows: labelled rows needed on each side of a class cut.
+        min_class_share: a class cut needs each side's majority class to be ≤ 1 − this share
+            of the other side's labelled rows.
+        min_class_llr: minimum log-likelihood gain (nats) of a class cut; 0 disables class cuts.
+        appearance_jump: cosine distance of the windowed mean features that cuts; 0 disables.
+        appearance_window: rows on each side for the appearance test.
+        rink_max_speed_mps / rink_slack_m: a jump between consecutive rows further than
+            ``slack + speed · Δt`` cuts; ``rink_max_speed_mps`` 0 disables.
+        shared_iou / shared_max_gap: see :func:`reassign_shared_rows`; ``shared_iou`` 0 disables.
+        crossed_iou: see :func:`swap_crossed_rows`; 0 disables.
+    """
+
+    min_segment_rows: int = 6
+    min_class_share: float = 0.8
+    min_class_llr: float = 4.0
+    appearance_jump: float = 0.0
+    appearance_window: int = 8
+    rink_max_speed_mps: float = 0.0
+    rink_slack_m: float = 3.0
+    shared_iou: float = 0.0
+    shared_max_gap: int = 10
+    crossed_iou: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("shared_iou", "crossed_iou"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
+                raise InvalidArgumentError(name, v, "a number in [0, 1]")
+        for name in ("min_segment_rows", "appearance_window", "shared_max_gap"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise InvalidArgumentError(name, v, "an integer ≥ 1")
+        if not (isinstance(self.min_class_share, int | float) and 0.5 < self.min_class_share <= 1.0):
+            raise InvalidArgumentError("min_class_share", self.min_class_share, "a number in (0.5, 1]")
+        for name in ("min_class_llr", "appearance_jump", "rink_max_speed_mps", "rink_slack_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise InvalidArgumentError(name, v, "a finite number ≥ 0")
+
+
+def identity_labels(roles: npt.ArrayLike, teams: npt.ArrayLike) -> npt.NDArray[np.str_]:
+    """(N,) the per-row class that names a side: ``referee`` for referees, else the team
+    (``light``/``dark``), ``""`` where the row carries none (team ``none``/``unknown``)."""
+    r = np.asarray(roles, dtype=str)
+    t = np.asarray(teams, dtype=str)
+    out = np.where(np.isin(t, ["light", "dark"]), t, "")
+    return np.where(r == "referee", "referee", out)
+
+
+def class_cuts(labels: npt.ArrayLike, config: SplitConfig) -> list[int]:
+    """Row positions (sorted) where a label sequence (N,) changes its settled class.
+
+    ``""`` entries carry no label and are skipped. A returned position *k* means: rows ``< k``
+    before the cut, rows ``≥ k`` after it (it is the first labelled row of the later side).
+    """
+    lab = np.asarray(labels, dtype=str)
+    if config.min_class_llr <= 0:
+        return []
+    pos = np.flatnonzero(lab != "")
+    if len(pos) < 2 * config.min_segment_rows:
+        return []
+    classes, codes = np.unique(lab[pos], return_inverse=True)
+    if len(classes) < 2:
+        return []
+    onehot = np.eye(len(classes))[codes]
+    cuts: list[int] = []
+    _segment(onehot, 0, len(pos), config, cuts)
+    return sorted(int(pos[k]) for k in cuts)
+
+
+def _loglik(counts: FloatArray) -> FloatArray:
+    """Multinomial log-likelihood at the MLE of count rows (..., C)."""
+    n = counts.sum(axis=-1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(counts > 0, counts * np.log(counts / n), 0.0)
+    return np.asarray(terms.sum(axis=-1))
+
+
+def _segment(onehot: FloatArray, a: int, b: int, config: SplitConfig, out: list[int]) -> None:
+    """Binary segmentation of onehot[a:b]; appends absolute cut indices to ``out``."""
+    m = config.min_segment_rows
+    if b - a < 2 * m:
+        return
+    c = np.cumsum(onehot[a:b], axis=0)
+    total = c[-1]
+    ks = np.arange(m, b - a - m + 1)
+    left = c[ks - 1]
+    right = total[None, :] - left
+    nl, nr = ks.astype(float), (b - a - ks).astype(float)
+    gain = _loglik(left) + _loglik(right) - float(_loglik(total[None, :])[0])
+    ml, mr = left.argmax(axis=1), right.argmax(axis=1)
+    rows = np.arange(len(ks))
+    rare = 1.0 - config.min_class_share  # each side's majority is (nearly) absent on the other side
+    ok = ((ml != mr) & (right[rows, ml] <= rare * nr) & (left[rows, mr] <= rare * nl)
+          & (gain >= config.min_class_llr))
+    if not ok.any():
+        return
+    best = int(ks[np.flatnonzero(ok)[np.argmax(gain[ok])]])
+    out.append(a + best)
+    _segment(onehot, a, a + best, config, out)
+    _segment(onehot, a + best, b, config, out)
+
+
+def appearance_cuts(features: FloatArray, config: SplitConfig) -> list[int]:
+    """Row positions where the windowed mean appearance (N, D) jumps (see :class:`SplitConfig`).
+
+    Rows with non-finite features are skipped; the largest jump above the threshold is cut,
+    then both sides are searched again (binary segmentation).
+    """
+    if config.appearance_jump <= 0:
+        return []
+    F = np.asarray(features, dtype=float)
+    pos = np.flatnonzero(np.isfinite(F).all(axis=1)) if F.ndim == 2 else np.zeros(0, dtype=np.int64)
+    cuts: list[int] = []
+    _appearance_segment(F[pos], 0, len(pos), config, cuts)
+    return sorted(int(pos[k]) for k in cuts)
+
+
+def _appearance_segment(F: FloatArray, a: int, b: int, config: SplitConfig, out: list[int]) -> None:
+    w = config.appearance_window
+    if b - a < 2 * w:
+        return
+    c = np.cumsum(np.vstack([np.zeros((1, F.shape[1])), F[a:b]]), axis=0)
+    ks = np.arange(w, b - a - w + 1)
+    before = c[ks] - c[ks - w]
+    after = c[ks + w] - c[ks]
+    nb = np.maximum(np.linalg.norm(before, axis=1), 1e-12)
+    na = np.maximum(np.linalg.norm(after, axis=1), 1e-12)
+    dist = 1.0 - (before * after).sum(axis=1) / (nb * na)
+    k = int(np.argmax(dist))
+    if dist[k] < config.appearance_jump:
+        return
+    best = int(ks[k])
+    out.append(a + best)
+    _appearance_segment(F, a, a + best, config, out)
+    _appearance_segment(F, a + best, b, config, out)
+
+
+def rink_cuts(frames: IntArray, rink_xy: FloatArray, fps: float, config: SplitConfig) -> list[int]:
+    """Row positions k where the foot point jumps from row k−1 to row k faster than a skater can
+    move (rows sorted by frame; rows without a rink position are skipped)."""
+    if config.rink_max_speed_mps <= 0:
+        return []
+    xy = np.asarray(rink_xy, dtype=float)
+    pos = np.flatnonzero(np.isfinite(xy).all(axis=1))
+    if len(pos) < 2:
+        return []
+    d = np.linalg.norm(np.diff(xy[pos], axis=0), axis=1)
+    dt = np.diff(np.asarray(frames)[pos]) / fps
+    bad = d > config.rink_slack_m + config.rink_max_speed_mps * dt
+    return sorted(int(pos[i + 1]) for i in np.flatnonzero(bad))
+
+
+def settled_class(labels: npt.ArrayLike, min_share: float) -> str:
+    """The majority of the non-empty labels (N,) if it has ≥ ``min_share`` of them, else ``""``."""
+    lab = np.asarray(labels, dtype=str)
+    lab = lab[lab != ""]
+    if len(lab) == 0:
+        return ""
+    values, counts = np.unique(lab, return_counts=True)
+    k = int(np.argmax(counts))
+    return str(values[k]) if counts[k] >= min_share * len(lab) else ""
+
+
+def _settled_by_track(track_ids: IntArray, labels: npt.NDArray[np.str_], min_share: float) -> dict[int, str]:
+    return {int(t): settled_class(labels[track_ids == t], min_share) for t in np.unique(track_ids)}
+
+
+def swap_crossed_rows(track_ids: IntArray, frames: IntArray, xyxy: FloatArray, labels: npt.NDArray[np.str_],
+                      config: SplitConfig) -> tuple[IntArray, int]:
+    """Swap the ids of two rows of one frame that hold each other's person.
+
+    Rows *a* (track A) and *b* (track B) of the same frame are swapped when A and B have
+    different settled classes (at ``min_class_share``), *a* is labelled B's class, *b* A's, and
+    the two boxes overlap by IoU ≥ ``crossed_iou`` (the pair is bunched). Independent class
+    flips of both boxes in one frame are rare; a crossed pair is what a swap at a merge leaves.
+
+    Args:
+        track_ids, frames: (N,) per row; xyxy: (N, 4) boxes; labels: (N,) from :func:`identity_labels`.
+
+    Returns:
+        ((N,) track ids after the swaps, number of pairs swapped).
+    """
+    from tasks.tracking.matching import iou_matrix
+
+    out = track_ids.copy()
+    if config.crossed_iou <= 0 or len(out) == 0:
+        return out, 0
+    settled = _settled_by_track(track_ids, labels, config.min_class_share)
+    own = np.array([settled[int(t)] for t in track_ids], dtype=object)
+    # rows labelled with a settled class that is not their own track's
+    off = np.flatnonzero((own != "") & (labels != "") & (labels != own))
+    swaps = 0
+    for f in np.unique(frames[off]).tolist():
+        rows = off[frames[off] == f]
+        if len(rows) < 2:
+            continue
+        iou = iou_matrix(xyxy[rows], xyxy[rows])
+        used: set[int] = set()
+        for i, j in zip(*np.nonzero(np.triu(iou >= config.crossed_iou, k=1)), strict=True):
+            a, b = int(rows[i]), int(rows[j])
+            if a in used or b in used or track_ids[a] == track_ids[b]:
+                continue
+            if labels[a] == own[b] and labels[b] == own[a]:
+                out[a], out[b] = track_ids[b], track_ids[a]
+                used.update((a, b))
+                swaps += 1
+    return out, swaps
+
+
+def reassign_shared_rows(track_ids: IntArray, frames: IntArray, xyxy: FloatArray, labels: npt.NDArray[np.str_],
+                         config: SplitConfig) -> tuple[IntArray, int]:
+    """Move boxes taken by the wrong track at a merge back to the track that lost them.
+
+    For every gap of ≤ ``shared_max_gap`` frames in a track *B*, each missing frame's box of *B*
+    is interpolated linearly from the rows around the gap; a row of another track *A* in that
+    frame is moved to *B* when its box overlaps the interpolated one by IoU ≥ ``shared_iou``,
+    its label is B's settled class and differs from A's settled class (at ``min_class_share``).
+
+    Args:
+        track_ids, frames: (N,) per row; xyxy: (N, 4) boxes; labels: (N,) from :func:`identity_labels`.
+
+    Returns:
+        ((N,) track ids after the moves, number of rows moved).
+    """
+    from tasks.tracking.matching import iou_matrix
+
+    out = track_ids.copy()
+    if config.shared_iou <= 0 or len(out) == 0:
+        return out, 0
+    order = np.lexsort((frames, track_ids))
+    bounds = np.flatnonzero(np.diff(track_ids[order])) + 1
+    groups = np.split(order, bounds)
+    settled = _settled_by_track(track_ids, labels, config.min_class_share)
+    by_frame: dict[int, npt.NDArray[np.intp]] = {}
+    uniq, inv = np.unique(frames, return_inverse=True)
+    for k, f in enumerate(uniq.tolist()):
+        by_frame[int(f)] = np.flatnonzero(inv == k)
+    moved = 0
+    for g in groups:
+        if len(g) < 2:
+            continue
+        b = int(track_ids[g[0]])
+        cls_b = settled[b]
+        if cls_b == "":
+            continue
+        fr = frames[g]
+        for j in np.flatnonzero((np.diff(fr) > 1) & (np.diff(fr) <= config.shared_max_gap + 1)).tolist():
+            f0, f1 = int(fr[j]), int(fr[j + 1])
+            for f in range(f0 + 1, f1):
+                rows = by_frame.get(f)
+                if rows is None:
+                    continue
+                w = (f - f0) / (f1 - f0)
+                box = (1 - w) * xyxy[g[j]] + w * xyxy[g[j + 1]]
+                cand = rows[(labels[rows] == cls_b) & (out[rows] != b)]
+                cand = cand[[settled[int(track_ids[r])] not in ("", cls_b) for r in cand]] if len(cand) else cand
+                if len(cand) == 0:
+                    continue
+                iou = iou_matrix(box[None, :], xyxy[cand])[0]
+                k = int(np.argmax(iou))
+                if iou[k] >= config.shared_iou and track_ids[cand[k]] == out[cand[k]]:
+                    out[cand[k]] = b
+                    moved += 1
+    return out, moved
+
+
+def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.ArrayLike, teams: npt.ArrayLike,
+                 features: FloatArray | None, rink_xy: FloatArray | None, fps: float,
+                 config: SplitConfig | None = None, xyxy: FloatArray | None = None,
+                 ) -> tuple[IntArray, list[tuple[int, int, str]]]:
+    """Cut tracks where their identity changed.
+
+    Args:
+        track_ids, frames, roles, teams: (N,) per detection row of the tracks table (one row
+            per track and frame).
+        features: (N, D) appearance per row (NaN rows: none) or None.
+        rink_xy: (N, 2) foot point in rink metres per row (NaN: none) or None.
+        fps: frame rate.
+        xyxy: (N, 4) boxes per row, or None (then no :func:`reassign_shared_rows`).
+
+    Returns:
+        ``(new_ids, cuts)``: (N,) int64 track id per row after splitting, and one
+        ``(old_track_id, first_frame_of_new_fragment, reason)`` per cut, reason one of
+        ``class``, ``appearance``, ``rink``, plus one ``(new_track_id, -1, "shared")`` per
+        row moved by :func:`reassign_shared_rows` and ``(new_track_id, frame, "crossed")`` per
+        row swapped by :func:`swap_crossed_rows`.
+    """
+    config = config or SplitConfig()
+    tid = np.asarray(track_ids, dtype=np.int64)
+    fr = np.asarray(frames, dtype=np.int64)
+    n = len(tid)
+    if len(fr) != n:
+        raise TrackingInputError("frames", f"({n},) aligned with track_ids", fr.shape)
+    if not (math.isfinite(fps) and fps > 0):
+        raise TrackingInputError("fps", "a positive frame rate", fps)
+    for name, arr in (("features", features), ("rink_xy", rink_xy)):
+        if arr is not None and len(arr) != n:
+            raise TrackingInputError(name, f"{n} rows aligned with track_ids", len(arr))
+    labels = identity_labels(roles, teams)
+    if len(labels) != n:
+        raise TrackingInputError("roles/teams", f"({n},) aligned with track_ids", labels.shape)
+    cuts: list[tuple[int, int, str]] = []
+    if xyxy is not None:
+        boxes = np.asarray(xyxy, dtype=float)
+        if boxes.shape != (n, 4):
+            raise TrackingInputError("xyxy", f"({n}, 4) boxes aligned with track_ids", boxes.shape)
+        swapped, _ = swap_crossed_rows(tid, fr, boxes, labels, config)
+        cuts += [(int(t), int(f), "crossed") for t, f in zip(swapped[swapped != tid], fr[swapped != tid], strict=True)]
+        tid = swapped
+        moved_ids, _ = reassign_shared_rows(tid, fr, boxes, labels, config)
+        cuts += [(int(t), -1, "shared") for t in moved_ids[moved_ids != tid]]
+        tid = moved_ids
+    new_ids = tid.copy()
+    next_id = int(tid.max()) + 1 if n else 1
+    order = np.lexsort((fr, tid))
+    bounds = np.flatnonzero(np.diff(tid[order])) + 1
+    for rows in np.split(order, bounds):
+        if len(rows) == 0:
+            continue
+        found: dict[int, str] = {}
+        for k in class_cuts(labels[rows], config):
+            found.setdefault(k, "class")
+        if features is not None:
+            for k in appearance_cuts(np.asarray(features, dtype=float)[rows], config):
+                found.setdefault(k, "appearance")
+        if rink_xy is not None:
+            for k in rink_cuts(fr[rows], np.asarray(rink_xy, dtype=float)[rows], fps, config):
+                found.setdefault(k, "rink")
+        if not found:
+            continue
+        old = int(tid[rows[0]])
+        for k in sorted(found):
+            new_ids[rows[k:]] = next_id
+            cuts.append((old, int(fr[rows[k]]), found[k]))
+            next_id += 1
+    return new_ids, cuts
