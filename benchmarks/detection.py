@@ -215,6 +215,7 @@ def print_refiner_report(r: dict[str, Any]) -> None:
 def landmark_variants() -> dict[str, dict[str, Any]]:
     """Landmark decoders compared side by side (keyword arguments of RinkNetDetector)."""
     from tasks.detection.landmark_refine import LandmarkRefineConfig
+    from tasks.homography.measure import MeasureConfig
 
     return {
         "peak (before)": {"decode": DecodeConfig(landmark_subpixel=False), "landmark_refine": False},
@@ -222,6 +223,8 @@ def landmark_variants() -> dict[str, dict[str, Any]]:
         "subpixel + geometry pass (default)": {"decode": DecodeConfig()},
         "subpixel + geometry pass, recovered position wins": {
             "decode": DecodeConfig(), "landmark_refine_config": LandmarkRefineConfig(prefer_first=False)},
+        "subpixel + geometry pass, full cold-start search every frame": {
+            "decode": DecodeConfig(), "landmark_refine_config": LandmarkRefineConfig(cold_start_every=1, measure=MeasureConfig())},
         "subpixel + geometry pass, drop unexplained": {
             "decode": DecodeConfig(), "landmark_refine_config": LandmarkRefineConfig(drop_unexplained_px=6.0)},
     }
@@ -236,12 +239,12 @@ def landmark_report(model_dir: Path | None, rendered: dict[str, list[tuple[np.nd
     for name, kw in landmark_variants().items():
         det = RinkNetDetector(model_dir, num_threads=threads, refine=False, **kw)
         det.detect_all([f.copy() for f, _ in next(iter(rendered.values()))[:2]])  # warm-up
-        det.reset()
+        det.reset_landmark_prior()
         res: dict[str, Any] = {}
         all_p: list[Any] = []
         all_t: list[Any] = []
         for mode, frames in rendered.items():
-            det.reset()
+            det.reset_landmark_prior()
             imgs = [f.copy() for f, _ in frames]  # fresh arrays: no memo hits
             t = time.perf_counter()
             lms = det.detect_all(imgs)[1]

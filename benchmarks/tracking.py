@@ -156,11 +156,12 @@ def render_oracle(seed: int, frames: int, camera: str, sources: list[str], width
 
 
 def _models_fingerprint() -> str:
-    """Short hash of the names, sizes and mtimes of the files under models/ (detector cache key)."""
+    """Short hash of the names, sizes and mtimes of the model files under models/ (detector cache
+    key; documentation files are left out)."""
     root = Path(__file__).resolve().parents[1] / "models"
     h = hashlib.sha256()
     for f in sorted(root.rglob("*")) if root.is_dir() else []:
-        if f.is_file():
+        if f.is_file() and f.suffix != ".md":
             st = f.stat()
             h.update(f"{f.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};".encode())
     return h.hexdigest()[:10]

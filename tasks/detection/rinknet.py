@@ -462,8 +462,9 @@ class RinkNetDetector:
         self._lm_misses = 0 if res.fit.H is not None else self._lm_misses + 1
         return res.detections
 
-    def reset(self) -> None:
-        """Forget the camera carried from the last frame (call between unrelated videos)."""
+    def reset_landmark_prior(self) -> None:
+        """Forget the camera carried from the last frame (call between unrelated videos; not
+        named ``reset``, which the flows take for a per-chunk stateful backend)."""
         self._lm_prev_H = None
         self._lm_misses = 0
 

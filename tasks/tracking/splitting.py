@@ -2,7 +2,8 @@
 stitching (:mod:`tasks.tracking.stitching`) can re-link the pieces and a swap of two people
 becomes two correct links instead of two wrong tracks.
 
-Evidence, each optional (a threshold of 0 disables it):
+Evidence, each optional (a threshold of 0 disables it; only the class change is on by default —
+the others did not help on the tuning seeds, docs/benchmarks/tracking.md):
 
 * **class change** — the per-row detector classes (``light``/``dark`` for players and goalies,
   ``referee`` for referees) change from one settled majority to another. Found by binary
