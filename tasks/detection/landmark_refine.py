@@ -68,6 +68,9 @@ class LandmarkRefineConfig:
         drop_unexplained_px: when set, a first-pass point farther than this from every
             in-image projection of its group is dropped (the fit calls it a false positive);
             None keeps every first-pass point.
+        crowded_peak_position: first-pass points whose nearest projection has another
+            landmark of its group within two cells take their peak cell's own position instead
+            of the 3×3 mean (needs ``first_peak_uv``; measured on docs/benchmarks/detection.md).
         cold_start_every: in a sequence (:class:`~tasks.detection.rinknet.RinkNetDetector`),
             after a frame without a fit the next fits without a prior camera (cold starts, the
             costly part) run only every this many frames.
@@ -85,6 +88,7 @@ class LandmarkRefineConfig:
     rounds: int = 1
     drop_unexplained_px: float | None = None
     prefer_first: bool = True
+    crowded_peak_position: bool = True
     cold_start_every: int = 4
     measure: MeasureConfig = field(default_factory=lambda: MeasureConfig(identity=_REFINE_IDENTITY))
 
@@ -211,6 +215,7 @@ def refine_landmarks(
     *,
     prev_H: npt.ArrayLike | None = None,
     fit_candidates: LandmarkDetections | None = None,
+    first_peak_uv: npt.ArrayLike | None = None,
     stride: int = 4,
     config: LandmarkRefineConfig = LandmarkRefineConfig(),
 ) -> LandmarkRefineResult:
@@ -227,6 +232,10 @@ def refine_landmarks(
         fit_candidates: points the camera fit starts from, when they should differ from
             ``first`` (e.g. a lower-threshold decode, so that zoomed views with few confident
             points still get a fit); they never become detections by themselves.
+        first_peak_uv: (N, 2) the peak cells' own decoded positions of ``first`` when its
+            positions are 3×3 means: with ``config.crowded_peak_position`` a first-pass point
+            whose nearest projection has another landmark of the group within two cells takes
+            its peak position (the mean mixes the two there).
         stride: network output stride (input px per cell).
     Returns:
         A :class:`LandmarkRefineResult`; with too few first-pass points or no trustworthy fit, its
@@ -302,8 +311,21 @@ def refine_landmarks(
                     continue
                 dd = np.linalg.norm(first.uv[pi, None, :].astype(np.float64) - uv[None, qi, :], axis=2)
                 keep[pi[dd.min(axis=1) > config.drop_unexplained_px * px]] = False
+        first_uv = first.uv
+        if config.crowded_peak_position and first_peak_uv is not None and len(first) and len(idx):
+            peak_uv = np.asarray(first_peak_uv, dtype=np.float32).reshape(-1, 2)
+            if len(peak_uv) != len(first):
+                raise LandmarkRefineError(f"refine_landmarks: first_peak_uv has {len(peak_uv)} rows for {len(first)} points")
+            gid = np.asarray(cat.group_of)[idx]
+            dpp = np.linalg.norm(uv[idx][:, None, :] - uv[idx][None, :, :], axis=2)
+            crowd_all = ((dpp <= cell_px) & (gid[:, None] == gid[None, :]) & ~np.eye(len(idx), dtype=bool)).any(axis=1)
+            dfp = np.linalg.norm(first.uv[:, None, :].astype(np.float64) - uv[idx][None, :, :], axis=2)
+            dfp[first.group[:, None] != gid[None, :]] = np.inf
+            near = dfp.argmin(axis=1)
+            use_peak = (dfp[np.arange(len(first)), near] <= config.search_px * px * 2) & crowd_all[near]
+            first_uv = np.where(use_peak[:, None], peak_uv, first.uv)
         merged = LandmarkDetections(
-            np.concatenate([first.uv[keep], rec.uv]),
+            np.concatenate([first_uv[keep], rec.uv]),
             np.concatenate([first.score[keep], rec.score]),
             np.concatenate([first.group[keep], rec.group]),
         )

@@ -454,9 +454,12 @@ class RinkNetDetector:
         if self._lm_prev_H is None and self._lm_misses % self.landmark_refine.cold_start_every:
             self._lm_misses += 1
             return first
+        peak_uv = None
+        if raw is not None and self.decode.landmark_subpixel and self.landmark_refine.crowded_peak_position:
+            peak_uv = decode_landmarks(heat, reg, sx, sy, self.decode).uv  # same points, peak positions
         res = refine_landmarks(
             first, heat if raw is None else raw, reg, (sx, sy), (frame.shape[1], frame.shape[0]),
-            prev_H=self._lm_prev_H, stride=STRIDE, config=self.landmark_refine,
+            prev_H=self._lm_prev_H, first_peak_uv=peak_uv, stride=STRIDE, config=self.landmark_refine,
         )
         self._lm_prev_H = res.fit.H
         self._lm_misses = 0 if res.fit.H is not None else self._lm_misses + 1
