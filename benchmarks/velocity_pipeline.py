@@ -13,7 +13,8 @@ Identity (for scoring only; the truth never feeds the chain): the scorer looks v
 * game clips: per frame, tracks and visible truth boxes are matched one-to-one (Hungarian on
   IoU, pairs with IoU ≥ 0.5); a track takes the object id it matched in the majority of its
   frames (and in ≥ half of its matched frames). Two tracks given one id keep their rows where
-  they do not overlap; on overlapping frames the track with more votes wins.
+  they do not overlap; on overlapping frames the row that matched the object on that frame wins,
+  then the track with more votes.
 Unmatched tracks keep their own ids offset by 1 000 000 so they never collide with truth ids.
 
 The chain's outputs (tracks, H, RMSE) are cached per clip under ``data/bench/velocity/chain/``
@@ -156,15 +157,21 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.asarray(inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9), float)
 
 
-def _relabel(tracks: pd.DataFrame, mapping: dict[int, int], votes: dict[int, int]) -> pd.DataFrame:
-    """track_id → mapped object id (others offset); duplicates per (frame, id): most votes wins."""
+def _relabel(tracks: pd.DataFrame, mapping: dict[int, int], votes: dict[int, int],
+             matched: dict[tuple[int, int], int] | None = None) -> pd.DataFrame:
+    """track_id → mapped object id (others offset); duplicates per (frame, id): the row that
+    matched that object on that frame (``matched``: (track_id, frame) → object id, from
+    :func:`frame_matches`) wins, then the track with most votes."""
     out = tracks.copy()
     tid = out["track_id"].to_numpy(np.int64)
+    fr = out["frame"].to_numpy(np.int64)
     out["_votes"] = [votes.get(int(t), -1) for t in tid]
     out["track_id"] = [mapping.get(int(t), int(t) + UNMATCHED_OFFSET) for t in tid]
+    m = matched or {}
+    out["_own"] = [m.get((int(t), int(f))) == mapping.get(int(t), -1) for t, f in zip(tid, fr, strict=True)]
     out["player_id"] = out["track_id"]
-    out = out.sort_values(["frame", "track_id", "_votes"], ascending=[True, True, False])
-    out = out.drop_duplicates(["frame", "track_id"], keep="first").drop(columns="_votes")
+    out = out.sort_values(["frame", "track_id", "_own", "_votes"], ascending=[True, True, False, False])
+    out = out.drop_duplicates(["frame", "track_id"], keep="first").drop(columns=["_votes", "_own"])
     return out.sort_values(["track_id", "frame"]).reset_index(drop=True)
 
 
@@ -185,11 +192,11 @@ def identity_study3(tracks: pd.DataFrame, truth: Truth) -> tuple[dict[int, int],
     return ({best: sid}, {best: 1}) if best is not None else ({}, {})
 
 
-def identity_game(tracks: pd.DataFrame, truth: Truth, min_iou: float = 0.5) -> tuple[dict[int, int], dict[int, int]]:
-    """Per-frame Hungarian IoU ≥ min_iou matching, then a majority vote per track."""
+def frame_matches(tracks: pd.DataFrame, truth: Truth, min_iou: float = 0.5) -> dict[tuple[int, int], int]:
+    """Per-frame one-to-one (Hungarian) IoU ≥ ``min_iou`` matches: (track_id, frame) → object id."""
     obj = truth.objects[np.isfinite(truth.objects["x1"])]
     by_frame = dict(iter(obj.groupby("frame")))
-    counts: dict[int, dict[int, int]] = {}
+    out: dict[tuple[int, int], int] = {}
     for f, g in tracks.groupby("frame"):
         o = by_frame.get(f)
         if o is None or not len(g):
@@ -199,8 +206,16 @@ def identity_game(tracks: pd.DataFrame, truth: Truth, min_iou: float = 0.5) -> t
         tids, oids = g["track_id"].to_numpy(np.int64), o["object_id"].to_numpy(np.int64)
         for i, j in zip(r, c, strict=True):
             if iou[i, j] >= min_iou:
-                d = counts.setdefault(int(tids[i]), {})
-                d[int(oids[j])] = d.get(int(oids[j]), 0) + 1
+                out[(int(tids[i]), int(f))] = int(oids[j])
+    return out
+
+
+def identity_game(tracks: pd.DataFrame, truth: Truth, min_iou: float = 0.5) -> tuple[dict[int, int], dict[int, int]]:
+    """Per-frame Hungarian IoU ≥ min_iou matching, then a majority vote per track."""
+    counts: dict[int, dict[int, int]] = {}
+    for (t, _f), oid in frame_matches(tracks, truth, min_iou).items():
+        d = counts.setdefault(t, {})
+        d[oid] = d.get(oid, 0) + 1
     n_rows = tracks.groupby("track_id").size()
     mapping, votes = {}, {}
     for t, d in counts.items():
@@ -250,7 +265,7 @@ def _identify(truth_dir: Path, tracks: pd.DataFrame, H: np.ndarray, rmse: np.nda
         return ClipInput(tracks, H, rmse, wh)
     tracks = tracks[tracks["role"] != "referee"] if "role" in tracks else tracks
     mapping, votes = (identity_study3 if "study3" in truth.meta else identity_game)(tracks, truth)
-    rel = _relabel(tracks, mapping, votes)
+    rel = _relabel(tracks, mapping, votes, None if "study3" in truth.meta else frame_matches(tracks, truth))
     _report(truth_dir, tracks, mapping)
     return ClipInput(rel, H, rmse, wh)
 

@@ -70,7 +70,8 @@ class LandmarkRefineConfig:
             None keeps every first-pass point.
         crowded_peak_position: first-pass points whose nearest projection has another
             landmark of its group within two cells take their peak cell's own position instead
-            of the 3×3 mean (needs ``first_peak_uv``; measured on docs/benchmarks/detection.md).
+            of the 3×3 mean (needs ``first_peak_uv``). Off: measured no gain (tuning frames
+            fixed 0.776 → 0.779 within 3 px, localisation unchanged; docs/benchmarks/detection.md).
         cold_start_every: in a sequence (:class:`~tasks.detection.rinknet.RinkNetDetector`),
             after a frame without a fit the next fits without a prior camera (cold starts, the
             costly part) run only every this many frames.
@@ -88,7 +89,7 @@ class LandmarkRefineConfig:
     rounds: int = 1
     drop_unexplained_px: float | None = None
     prefer_first: bool = True
-    crowded_peak_position: bool = True
+    crowded_peak_position: bool = False
     cold_start_every: int = 4
     measure: MeasureConfig = field(default_factory=lambda: MeasureConfig(identity=_REFINE_IDENTITY))
 
