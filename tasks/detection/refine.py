@@ -19,7 +19,6 @@ weights it was trained against, training command and figures).
 
 from __future__ import annotations
 
-import json
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,7 +31,7 @@ import numpy.typing as npt
 
 from tasks.detection.base import Frame
 from tasks.detection.postprocess import PostprocessConfig, postprocess
-from tasks.detection.rinknet import MODELS_DIR, sha256_file
+from tasks.detection.rinknet import MODELS_DIR, load_manifest, verified_path
 from tasks.detection.types import PERSON_CLASSES, DetectionError, Detections
 from tasks.errors import InvalidArgumentError, ModelError
 
@@ -177,35 +176,13 @@ def apply_refinement(
 
 def load_refiner_manifest(model_dir: str | Path | None = None) -> dict[str, Any]:
     """Read ``refiner.json`` from ``model_dir`` (default: the repository's ``models/``)."""
-    d = Path(model_dir) if model_dir is not None else MODELS_DIR
-    path = d / REFINER_MANIFEST
-    if not path.is_file():
-        raise ModelError(f"refiner manifest {path} not found (expected {REFINER_MANIFEST} in {d}; "
-                         "train it with `rinkflow train --stage refiner` or pass refine=False)")
-    try:
-        manifest: dict[str, Any] = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ModelError(f"refiner manifest {path}: invalid JSON ({exc})") from exc
-    for key in ("config", "sha256"):
-        if key not in manifest:
-            raise ModelError(f"refiner manifest {path}: missing key {key!r}; found {sorted(manifest)}")
-    return manifest
+    return load_manifest(model_dir, REFINER_MANIFEST, "refiner",
+                         hint="; train it with `rinkflow train --stage refiner` or pass refine=False")
 
 
 def verified_refiner_path(model_dir: str | Path | None, name: str) -> Path:
     """Path of refiner file ``name`` after checking its sha256 against ``refiner.json``."""
-    d = Path(model_dir) if model_dir is not None else MODELS_DIR
-    manifest = load_refiner_manifest(d)
-    expected = manifest["sha256"].get(name)
-    path = d / name
-    if expected is None:
-        raise ModelError(f"refiner manifest in {d} lists no checksum for {name}; lists {sorted(manifest['sha256'])}")
-    if not path.is_file():
-        raise ModelError(f"refiner model file {path} not found")
-    actual = sha256_file(path)
-    if actual != expected:
-        raise ModelError(f"refiner model file {path}: sha256 {actual} does not match the manifest's {expected}")
-    return path
+    return verified_path(model_dir, name, REFINER_MANIFEST, "refiner")
 
 
 class _OrtRefiner:

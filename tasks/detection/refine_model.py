@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tasks.detection.rinknet_model import _cba
 from tasks.detection.types import PERSON_CLASSES
 from tasks.errors import InvalidArgumentError
 
@@ -65,10 +66,6 @@ class RefinerConfig:
         d = dict(d)
         d["widths"] = tuple(d["widths"])
         return cls(**d)
-
-
-def _cba(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
 class PersonRefiner(nn.Module):

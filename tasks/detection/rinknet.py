@@ -51,35 +51,41 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def load_manifest(model_dir: str | Path | None = None) -> dict[str, Any]:
-    """Read ``rinknet.json`` from ``model_dir`` (default: the repository's ``models/``)."""
+def load_manifest(
+    model_dir: str | Path | None = None, manifest_name: str = MANIFEST_NAME, label: str = "model", hint: str = ""
+) -> dict[str, Any]:
+    """Read a model manifest (default ``rinknet.json``) from ``model_dir`` (default: the
+    repository's ``models/``); ``label`` names the model in errors, ``hint`` says how to make it."""
     d = Path(model_dir) if model_dir is not None else MODELS_DIR
-    path = d / MANIFEST_NAME
+    path = d / manifest_name
     if not path.is_file():
-        raise ModelError(f"model manifest {path} not found (expected {MANIFEST_NAME} in {d})")
+        raise ModelError(f"{label} manifest {path} not found (expected {manifest_name} in {d}{hint})")
     try:
         manifest: dict[str, Any] = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise ModelError(f"model manifest {path}: invalid JSON ({exc})") from exc
+        raise ModelError(f"{label} manifest {path}: invalid JSON ({exc})") from exc
     for key in ("config", "sha256"):
         if key not in manifest:
-            raise ModelError(f"model manifest {path}: missing key {key!r}; found {sorted(manifest)}")
+            raise ModelError(f"{label} manifest {path}: missing key {key!r}; found {sorted(manifest)}")
     return manifest
 
 
-def verified_path(model_dir: str | Path | None, name: str) -> Path:
+def verified_path(
+    model_dir: str | Path | None, name: str, manifest_name: str = MANIFEST_NAME, label: str = "model"
+) -> Path:
     """Path of weight file ``name`` after checking its sha256 against the manifest."""
     d = Path(model_dir) if model_dir is not None else MODELS_DIR
-    manifest = load_manifest(d)
+    manifest = load_manifest(d, manifest_name, label)
     expected = manifest["sha256"].get(name)
     path = d / name
+    what = "model" if label == "model" else f"{label} model"
     if expected is None:
-        raise ModelError(f"model manifest in {d} lists no checksum for {name}; lists {sorted(manifest['sha256'])}")
+        raise ModelError(f"{label} manifest in {d} lists no checksum for {name}; lists {sorted(manifest['sha256'])}")
     if not path.is_file():
-        raise ModelError(f"model file {path} not found")
+        raise ModelError(f"{what} file {path} not found")
     actual = sha256_file(path)
     if actual != expected:
-        raise ModelError(f"model file {path}: sha256 {actual} does not match the manifest's {expected}")
+        raise ModelError(f"{what} file {path}: sha256 {actual} does not match the manifest's {expected}")
     return path
 
 
