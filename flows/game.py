@@ -202,18 +202,28 @@ def impacts_task(
     assert fn is not None
     cache = ChunkCache(Path(cache_root))
     out_a, out_b = cache.path("impacts", key, "parquet"), cache.path("player_impacts", key, "parquet")
-    if not (out_a.is_file() and out_b.is_file()):
+    dropped_path = out_a.with_suffix(".dropped.json")
+    if not (out_a.is_file() and out_b.is_file() and dropped_path.is_file()):
         # H: head-anchored foot points where the near boards or a nearer body hide the skates
         H = _load_series(series_path).H if series_path else None
+        # in a season run one upstream event that matches no track must not lose the game:
+        # it is left out, logged and kept in a sidecar (``impacts_options: {on_unmatched: raise}``
+        # restores the strict behaviour of ``find_impacts``)
+        kwargs = {"on_unmatched": "drop", **options}
         impacts, player_impacts = fn(
             pd.read_parquet(tracks_path), pd.read_parquet(velocities_path), fps, load_rink(rink),
-            upstream_events=events, game_id=game_id, H=H, **options,
+            upstream_events=events, game_id=game_id, H=H, **kwargs,
         )
+        dropped = [str(m) for m in impacts.attrs.get("dropped_events", [])]
         impacts.attrs, player_impacts.attrs = {}, {}
         with atomic_path(out_b) as tmp:
             player_impacts.to_parquet(tmp, index=False)
         with atomic_path(out_a) as tmp:
             impacts.to_parquet(tmp, index=False)
+        with atomic_path(dropped_path) as tmp:
+            tmp.write_text(json.dumps(dropped, indent=1))
+    for msg in json.loads(dropped_path.read_text()):
+        get_run_logger().warning("game %s: upstream event left out: %s", game_id, msg)
     return str(out_a), str(out_b)
 
 

@@ -106,3 +106,27 @@ def test_a_killed_ingest_resumes_to_the_same_tables(
     resumed = _ingest(oracle_season, wh, truth_replay_config)
     assert not resumed.failed
     assert_same_tables(clean_tables, read_tables(wh))
+
+
+def test_an_upstream_event_that_matches_no_player_is_left_out_with_a_warning_and_the_game_is_kept(
+    oracle_season: Path, tmp_path: Path, truth_replay_config: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    videos = sorted(oracle_season.glob("*.mp4"))
+    events = tmp_path / "events.csv"
+    # one event at a track id that exists nowhere
+    events.write_text("event_id,game_id,frame,player_a_track_id,player_b_track_id\nevX,g1,10,9999,9998\n")
+    manifest = tmp_path / "season.yaml"
+    manifest.write_text(
+        "games:\n"
+        f"  - {{game_id: g1, season: s1, video: '{videos[0]}', events: '{events}'}}\n"
+    )
+    wh = tmp_path / "wh"
+    with caplog.at_level("WARNING"):
+        report = ingest_season(str(manifest), warehouse_dir=str(wh), config_path=str(truth_replay_config),
+                               workers=1, truth_dirs={"g1": str(videos[0].with_suffix(".truth"))})
+    assert not report.failed and report.processed == ["s1/g1"]
+    tables = read_tables(wh)
+    assert len(tables["tracks"]) > 0
+    assert "upstream_event_id" in tables["impacts"].columns
+    assert "evX" not in set(tables["impacts"]["upstream_event_id"].dropna())
+    assert any("upstream event left out" in r.getMessage() and "evX" in r.getMessage() for r in caplog.records)
