@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from test_impacts_boards import _boards_run  # the constructed boards run, shared
 
 from tasks.impacts import ImpactConfig, find_impacts, impulse_ratio, relative_velocity_change
 from tasks.impacts.core import _fuse_impulse_direction
@@ -58,28 +59,6 @@ def _paths(p0a, va, p0b, vb, n=90, contact_m=0.56, hit=True, noise=0.0, seed=0):
 PX_PER_M = 20.0
 #: image → rink of the fake image: u = 640 + 20 x, v = 500 − 20 y
 H1 = np.array([[1 / PX_PER_M, 0.0, -640 / PX_PER_M], [0.0, -1 / PX_PER_M, 500 / PX_PER_M], [0.0, 0.0, 1.0]])
-
-
-def _boards_run(n: int, vy: float, edge_m: float, seed: int = 1) -> tuple[pd.DataFrame, int]:
-    """A player skating at (1, vy) m/s into the near boards, stopped at contact; the boards
-    hide everything below the row of y = wall + edge_m, so the box bottom (and x_m, y_m) stops
-    there while the head keeps moving (as in test_impacts_boards.py)."""
-    t = np.arange(n) / FPS
-    wall = -NHL.half_width_m
-    xy = np.stack([1.0 * t, wall + 0.4 - vy * (t[-1] / 2) + vy * t], axis=1)
-    c = int(np.flatnonzero(xy[:, 1] <= wall + 0.4)[0])
-    xy[c:] = xy[c]
-    rng = np.random.default_rng(seed)
-    u, v = 640 + PX_PER_M * xy[:, 0], 500 - PX_PER_M * xy[:, 1]
-    y1 = v - 80 + rng.normal(0, 0.3, n)
-    y2 = np.minimum(v, 500 - PX_PER_M * (wall + edge_m)) + rng.normal(0, 0.3, n)
-    x1, x2 = u - 15 + rng.normal(0, 0.3, n), u + 15 + rng.normal(0, 0.3, n)
-    tracks = pd.DataFrame({
-        "frame": np.arange(n), "track_id": 3, "player_id": "p3", "team": "dark", "role": "player",
-        "x1": x1, "y1": y1, "x2": x2, "y2": y2, "score": 0.9,
-        "x_m": ((x1 + x2) / 2 - 640) / PX_PER_M, "y_m": (500 - y2) / PX_PER_M,
-    })
-    return tracks, c
 
 
 def _candidates(tracks: pd.DataFrame, **kw):
@@ -167,7 +146,7 @@ def test_impact_config_rejects_bad_impulse_and_candidate_settings_naming_the_fie
 
 
 def test_a_player_whose_box_bottom_freezes_at_the_boards_is_a_candidate_only_from_head_anchored_positions() -> None:
-    tracks, c = _boards_run(n=70, vy=-5.0, edge_m=1.5)
+    tracks, c, _ = _boards_run(n=70, vy=-5.0, edge_m=1.5)
     H = np.broadcast_to(H1, (len(tracks), 3, 3))
     vel = estimate_velocities(tracks, FPS, "kalman")
     table, _ = find_impacts(tracks, vel, FPS, NHL, game_id="g", H=H, candidate_source="velocities")
