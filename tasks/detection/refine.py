@@ -31,7 +31,7 @@ import numpy.typing as npt
 
 from tasks.detection.base import Frame
 from tasks.detection.postprocess import PostprocessConfig, postprocess
-from tasks.detection.rinknet import MODELS_DIR, load_manifest, verified_path
+from tasks.detection.rinknet import MODELS_DIR, load_manifest, ort_session, verified_path
 from tasks.detection.types import PERSON_CLASSES, DetectionError, Detections
 from tasks.errors import InvalidArgumentError, ModelError
 
@@ -187,16 +187,7 @@ def verified_refiner_path(model_dir: str | Path | None, name: str) -> Path:
 
 class _OrtRefiner:
     def __init__(self, onnx_path: Path, num_threads: int | None) -> None:
-        import onnxruntime as ort
-
-        so = ort.SessionOptions()
-        if num_threads:
-            so.intra_op_num_threads = num_threads
-            so.inter_op_num_threads = 1
-        try:
-            self.session = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
-        except Exception as exc:
-            raise ModelError(f"refiner model file {onnx_path}: onnxruntime cannot load it ({exc})") from exc
+        self.session = ort_session(onnx_path, num_threads, label="refiner model")
         self.input_name = self.session.get_inputs()[0].name
 
     def __call__(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:

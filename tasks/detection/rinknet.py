@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -110,19 +110,25 @@ class _Runner(Protocol):
     def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs: ...
 
 
+def ort_session(onnx_path: Path, num_threads: int | None, label: str = "model",
+                load: Callable[[Path], str | bytes] = str) -> Any:
+    """A CPU onnxruntime session of ``load(onnx_path)`` (a path or serialized graph) with
+    ``num_threads`` intra-op threads; a file onnxruntime cannot load raises :class:`ModelError`."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    if num_threads:
+        so.intra_op_num_threads = num_threads
+        so.inter_op_num_threads = 1
+    try:
+        return ort.InferenceSession(load(onnx_path), so, providers=["CPUExecutionProvider"])
+    except Exception as exc:
+        raise ModelError(f"{label} file {onnx_path}: onnxruntime cannot load it ({exc})") from exc
+
+
 class _OrtRunner:
     def __init__(self, onnx_path: Path, num_threads: int | None) -> None:
-        import onnxruntime as ort
-
-        so = ort.SessionOptions()
-        if num_threads:
-            so.intra_op_num_threads = num_threads
-            so.inter_op_num_threads = 1
-        try:
-            model = _with_raw_landmark_heat(onnx_path)
-            self.session = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
-        except Exception as exc:
-            raise ModelError(f"model file {onnx_path}: onnxruntime cannot load it ({exc})") from exc
+        self.session = ort_session(onnx_path, num_threads, load=_with_raw_landmark_heat)
         self.input_name = self.session.get_inputs()[0].name
 
     def __call__(self, batch: npt.NDArray[np.uint8]) -> RawOutputs:
