@@ -12,20 +12,19 @@ softmax and ``delta`` (N, 4), so onnxruntime only has to decode.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tasks.detection.rinknet_model import _cba
+from tasks.detection.rinknet_model import WidthsConfig, _cba
 from tasks.detection.types import PERSON_CLASSES
 from tasks.errors import InvalidArgumentError
 
 
 @dataclass(frozen=True)
-class RefinerConfig:
+class RefinerConfig(WidthsConfig):
     """Architecture and crop geometry of the refiner.
 
     Attributes:
@@ -56,16 +55,6 @@ class RefinerConfig:
             raise InvalidArgumentError("hidden/n_classes", (self.hidden, self.n_classes), "positive integers")
         object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
 
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["widths"] = list(self.widths)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RefinerConfig:
-        d = dict(d)
-        d["widths"] = tuple(d["widths"])
-        return cls(**d)
 
 
 class PersonRefiner(nn.Module):

@@ -17,7 +17,7 @@ and a 3×3 max-pool peak mask inside the graph, so the runtime only thresholds.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import numpy.typing as npt
@@ -32,8 +32,26 @@ from tasks.rink import LANDMARK_GROUPS
 STRIDE = 4
 
 
+class WidthsConfig:
+    """JSON round trip of a frozen dataclass config with a ``widths`` tuple (RinkNet's and the
+    refiner's): ``to_dict`` for the model manifest, ``from_dict`` to rebuild it."""
+
+    widths: tuple[int, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)  # type: ignore[call-overload]
+        d["widths"] = list(self.widths)
+        return dict(d)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Self:
+        d = dict(d)
+        d["widths"] = tuple(d["widths"])
+        return cls(**d)
+
+
 @dataclass(frozen=True)
-class RinkNetConfig:
+class RinkNetConfig(WidthsConfig):
     """Architecture and input geometry of RinkNet.
 
     Attributes:
@@ -59,16 +77,6 @@ class RinkNetConfig:
             raise InvalidArgumentError("widths", self.widths, "four positive channel counts")
         object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
 
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["widths"] = list(self.widths)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RinkNetConfig:
-        d = dict(d)
-        d["widths"] = tuple(d["widths"])
-        return cls(**d)
 
 
 def _cba(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
