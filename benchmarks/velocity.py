@@ -48,7 +48,7 @@ from tasks.synth.clip import write_clip  # noqa: E402
 from tasks.synth.config import CAMERA_MODES, MOVEMENTS, REGIONS, ClipConfig  # noqa: E402
 from tasks.synth.truth import Truth, load_truth  # noqa: E402
 from tasks.validation import band_agreement, mae_table, summarize  # noqa: E402
-from tasks.velocity import estimate_velocities  # noqa: E402
+from tasks.velocity import bands_of, bootstrap_ci, estimate_velocities  # noqa: E402
 from tasks.velocity.positions import bottom_centre, project_points  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -147,8 +147,75 @@ METHODS: dict[str, dict[str, Any]] = {
     "ours, bottom-centre foot": {"method": "kalman", "foot_point": "bottom_centre"},
     "ours, head-anchored foot": {"method": "kalman", "foot_point": "head_anchored"},
     "ours, no jump split": {"method": "kalman", "split_jump_m": None},
+    "savgol31": {"method": "savgol", "window_frames": 31},
+    "ours + Student-t process noise": {"method": "kalman", "process_dof": 3.0},
+    "ours + ML q per track": {"method": "kalman", "q_grid": (0.05, 0.1, 0.2, 0.3, 0.5, 1.0)},
     "ours (default)": {"method": "kalman"},
 }
+
+
+def _share_cis(hits: np.ndarray) -> dict[str, Any]:
+    """Share of hits with its percentile-bootstrap and exact (Clopper–Pearson) 95 % intervals;
+    the bootstrap collapses to a point at 0 % or 100 %, the exact one does not."""
+    from scipy.stats import binomtest
+
+    k, n = int(hits.sum()), len(hits)
+    exact = binomtest(k, n).proportion_ci(0.95, method="exact") if n else None
+    return {"n": n, "agreement": float(hits.mean()) if n else float("nan"), "ci95": bootstrap_ci(hits),
+            "exact95": (float(exact.low), float(exact.high)) if exact is not None else (float("nan"), float("nan"))}
+
+
+def _band_hits(reference: Any, estimate: Any) -> np.ndarray:
+    return np.asarray(bands_of(np.asarray(reference, float)) == bands_of(np.asarray(estimate, float)))
+
+
+def _frames_to_event(ids: np.ndarray, frames: np.ndarray, event: np.ndarray) -> np.ndarray:
+    """(N,) frames from each row to the nearest ``event`` row of the same id (a large number
+    where the id has none)."""
+    out = np.full(len(ids), 10**6, dtype=np.int64)
+    for i in np.unique(ids):
+        sel = ids == i
+        ev = frames[sel & event]
+        if len(ev):
+            f = frames[sel]
+            out[sel] = np.min(np.abs(f[:, None] - ev[None, :]), axis=1)
+    return out
+
+
+def miss_breakdown(m: pd.DataFrame) -> pd.DataFrame:
+    """Where the per-frame band misses of one method's game rows come from: the share of misses
+    (and the miss rate, MAE) per cause, the causes checked in this order (a row counts once):
+    wrong identity (the track's box overlaps the scored truth object's box by IoU < 0.5),
+    ≤ 15 frames from a segment's start or end, ≤ 20 frames from an abrupt change of the true
+    velocity (> 15 m/s², hits and stops), true speed ≤ 0.3 m/s from a band edge, other."""
+    err = np.abs(m["speed_mps"] - m["true_speed"]).to_numpy()
+    miss = ~_band_hits(m["true_speed"], m["speed_mps"])
+    g = m.groupby(["clip", "track_id", "segment"])["frame"]
+    to_end = np.minimum(m["frame"] - g.transform("min"), g.transform("max") - m["frame"]).to_numpy()
+    edge = np.min(np.abs(m["true_speed"].to_numpy()[:, None] - np.array([2.0, 4.0, 6.0, 8.0])[None]), axis=1)
+    cause = np.full(len(m), "other", dtype=object)
+    for name, sel in reversed((
+        ("wrong identity (IoU < 0.5)", (m["iou"] < 0.5).to_numpy()),
+        ("segment start/end (≤ 15 frames)", to_end <= 15),
+        ("≤ 20 frames from a hit/stop", (m["frames_to_hit"] <= 20).to_numpy()),
+        ("true speed ≤ 0.3 m/s from a band edge", edge <= 0.3),
+    )):
+        cause[sel] = name
+    df = pd.DataFrame({"cause": cause, "miss": miss, "err": err})
+    t = df.groupby("cause").agg(rows=("miss", "size"), misses=("miss", "sum"), mae=("err", "mean"))
+    t["share_of_misses"] = t["misses"] / max(int(miss.sum()), 1)
+    t["miss_rate"] = t["misses"] / t["rows"]
+    return t.sort_values("misses", ascending=False)
+
+
+def _box_iou_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise IoU of xyxy boxes a (N, 4) and b (N, 4); NaN where either is missing."""
+    x1, y1 = np.maximum(a[:, 0], b[:, 0]), np.maximum(a[:, 1], b[:, 1])
+    x2, y2 = np.minimum(a[:, 2], b[:, 2]), np.minimum(a[:, 3], b[:, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(inter / union, float)
 
 
 def ensure_clip(cfg: ClipConfig, cache: Path, video: bool) -> tuple[Path, Path | None]:
@@ -221,6 +288,16 @@ def study3(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[s
     res["table"] = {m: mae_table(g) for m, g in ok.groupby("method")}
     cover = ok.assign(hit=np.abs(ok["estimate_mps"] - ok["reference_mps"]) <= ok["ci95_mps"])
     res["ci_coverage"] = cover.groupby("method")["hit"].mean().to_dict()
+    # band agreement per camera and pooled over cameras, with bootstrap 95 % CIs over trials
+    bands: dict[str, dict[str, Any]] = {}
+    for m, g in ok.groupby("method"):
+        hits = _band_hits(g["reference_mps"], g["estimate_mps"])
+        cams = g["camera"].to_numpy()
+        d: dict[str, Any] = {"pooled": _share_cis(hits)}
+        for cam in sorted(set(cams)):
+            d[str(cam)] = _share_cis(hits[cams == cam])
+        bands[str(m)] = d
+    res["bands_ci"] = bands
     return res
 
 
@@ -250,12 +327,27 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
             rng = np.random.default_rng([seed, 7])
             inp = source(tdir, vid, rng)
             vels = run_estimators(inp, 30.0, METHODS)
-            tr = truth.objects[["frame", "object_id", "vx_mps", "vy_mps"]].rename(columns={"object_id": "track_id"})
+            tr = truth.objects[["frame", "object_id", "vx_mps", "vy_mps", "x1", "y1", "x2", "y2"]].rename(
+                columns={"object_id": "track_id", "x1": "tx1", "y1": "ty1", "x2": "tx2", "y2": "ty2"})
             tr["true_speed"] = np.hypot(tr["vx_mps"], tr["vy_mps"])
+            tr = tr.sort_values(["track_id", "frame"])
+            acc = np.hypot(tr.groupby("track_id")["vx_mps"].diff(), tr.groupby("track_id")["vy_mps"].diff()) * 30.0
+            tr["frames_to_hit"] = _frames_to_event(tr["track_id"].to_numpy(), tr["frame"].to_numpy(),
+                                                   (acc > 15.0).to_numpy())
+            # identity check (scoring only): does the track's box on this frame overlap the box of
+            # the truth object it is scored against? (IoU < 0.5: the track follows someone else)
+            boxes = inp.tracks[["frame", "track_id", "x1", "y1", "x2", "y2"]] if "x1" in inp.tracks else None
             for name, v in vels.items():
-                m = v.merge(tr[["frame", "track_id", "true_speed"]], on=["frame", "track_id"])
+                m = v.merge(tr[["frame", "track_id", "true_speed", "tx1", "ty1", "tx2", "ty2", "frames_to_hit"]],
+                            on=["frame", "track_id"])
                 m = m[np.isfinite(m["speed_mps"])]
-                per_method[name].append(m.assign(clip=cfg.clip_id))
+                if boxes is not None:
+                    m = m.merge(boxes, on=["frame", "track_id"], how="left")
+                    m["iou"] = _box_iou_rows(m[["x1", "y1", "x2", "y2"]].to_numpy(float),
+                                             m[["tx1", "ty1", "tx2", "ty2"]].to_numpy(float))
+                else:
+                    m["iou"] = np.nan
+                per_method[name].append(m.assign(clip=cfg.clip_id, camera=cam))
             timp = truth.impacts
             scripted = timp[timp["scripted"]]
             det["n_scripted"] += len(scripted)
@@ -294,11 +386,22 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
     res: dict[str, Any] = {"speed": {}, "closing": {}, "candidates": det, "closing_unmatched": n_unmatched}
     for name, parts in per_method.items():
         m = pd.concat(parts, ignore_index=True)
+        if name == args.impact_method:
+            res["miss_breakdown"] = miss_breakdown(m)
         err = np.abs(m["speed_mps"] - m["true_speed"])
+        hits = _band_hits(m["true_speed"], m["speed_mps"])
+        track_key = (m["clip"].astype(str) + "/" + m["track_id"].astype(str)).to_numpy()
+        same_id = (m["iou"] >= 0.5).to_numpy()
         res["speed"][name] = {"n": len(m), "mae_mps": float(err.mean()),
                               "p95_abs_err_mps": float(np.quantile(err, 0.95)),
                               "band_agreement": band_agreement(m["true_speed"], m["speed_mps"])["agreement"],
-                              "ci_coverage": float((err <= m["speed_ci95_mps"]).mean())}
+                              "band_ci95_by_track": bootstrap_ci(hits, track_key),
+                              "band_by_camera": {str(c): float(hits[(m["camera"] == c).to_numpy()].mean())
+                                                 for c in sorted(m["camera"].unique())},
+                              "ci_coverage": float((err <= m["speed_ci95_mps"]).mean()),
+                              "n_same_identity": int(same_id.sum()),
+                              "band_agreement_same_identity": float(hits[same_id].mean()) if same_id.any() else float("nan"),
+                              "mae_same_identity": float(err[same_id].mean()) if same_id.any() else float("nan")}
     cr = pd.DataFrame(closing_rows)
     if len(cr):
         for (label, kind), g in cr.groupby(["method", "kind"]):
@@ -376,19 +479,31 @@ def main(argv: list[str] | None = None) -> int:
             f"{m}: " + ", ".join(f"{c} {v:.3f}" for c, v in d.items()) for m, d in s["all_trials"].items()))
         print(f"missing estimates: {s['n_missing']}; 95% CI coverage: "
               + ", ".join(f"{k} {v:.0%}" for k, v in s["ci_coverage"].items()))
+        print("band agreement with bootstrap 95% CI over trials (pooled over cameras; per camera):")
+        for m, d in s["bands_ci"].items():
+            print(f"  {m:30s} " + "; ".join(
+                f"{k} {v['agreement']:.1%} boot [{v['ci95'][0]:.1%}, {v['ci95'][1]:.1%}] exact "
+                f"[{v['exact95'][0]:.1%}, {v['exact95'][1]:.1%}] (n={v['n']})" for k, v in d.items()))
         out["study3"] = {
             "by_method": {m: {"by_camera": v["by_camera"], "bland_altman": v["bland_altman"],
                               "band_agreement": [{k: b[k] for k in ("camera", "n", "agreement")} for b in v["band_agreement"]]}
                           for m, v in s["summary"].items()},
-            "ci_coverage": s["ci_coverage"], "n_missing": s["n_missing"],
+            "ci_coverage": s["ci_coverage"], "n_missing": s["n_missing"], "bands_ci": s["bands_ci"],
             "invalid_trials": s["invalid_trials"], "all_trials_mae_by_camera": s["all_trials"],
         }
     if not args.skip_game:
         g = game(args, source)
         print(f"\n== game clips seeds {args.game_seeds} cameras {args.game_cameras} ({args.source}) ==")
         for m, r in g["speed"].items():
+            lo, hi = r["band_ci95_by_track"]
             print(f"{m:24s} n={r['n']:6d} MAE={r['mae_mps']:.3f} p95={r['p95_abs_err_mps']:.3f} "
-                  f"bands={r['band_agreement']:.1%} CI95 coverage={r['ci_coverage']:.0%}")
+                  f"bands={r['band_agreement']:.1%} [{lo:.1%}, {hi:.1%}] by camera "
+                  + "/".join(f"{c} {v:.1%}" for c, v in r["band_by_camera"].items())
+                  + f" CI95 coverage={r['ci_coverage']:.0%} | same-identity rows n={r['n_same_identity']} "
+                  f"MAE={r['mae_same_identity']:.3f} bands={r['band_agreement_same_identity']:.1%}")
+        print(f"where the band misses of {args.impact_method} come from (each row counted once, causes in order):")
+        print(g["miss_breakdown"].round(3).to_string())
+        g["miss_breakdown"] = g["miss_breakdown"].reset_index().to_dict(orient="records")
         print(f"scripted impacts without a usable pre-contact window (player untracked): {g['closing_unmatched']}")
         for k, r in g["closing"].items():
             print(f"closing velocity {k:40s} n={r['n']:3d} MAE={r['mae_mps']:.3f} m/s")

@@ -4,7 +4,7 @@ Entry points: :func:`estimate_velocities` (tracks DataFrame → velocities DataF
 docs/CONTRACTS.md §5), :func:`estimate_track` (one track, arrays), :func:`band_of`.
 """
 
-from tasks.velocity.bands import BANDS, UNKNOWN_BAND, band_of, bands_of
+from tasks.velocity.bands import BANDS, UNKNOWN_BAND, band_of, bands_of, bootstrap_ci
 from tasks.velocity.core import (
     VELOCITY_COLUMNS,
     TrackVelocity,
@@ -42,6 +42,7 @@ __all__ = [
     "VelocityConfig",
     "band_of",
     "bands_of",
+    "bootstrap_ci",
     "bottom_centre",
     "centre_height_foot_points",
     "estimate_noise_m",

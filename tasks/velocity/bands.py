@@ -48,3 +48,31 @@ def bands_of(speed_mps: npt.ArrayLike) -> npt.NDArray[np.object_]:
     names = np.array(BANDS, dtype=object)[np.clip(idx, 0, 4)]
     names[~np.isfinite(s)] = UNKNOWN_BAND
     return names
+
+
+def bootstrap_ci(
+    hits: npt.ArrayLike, groups: npt.ArrayLike | None = None, n_boot: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """95 % percentile bootstrap interval of the share of true values in ``hits`` (N,) bool,
+    e.g. band agreement. With ``groups`` (N,) labels, whole groups are resampled (the frames of
+    one track are correlated; resampling frames alone would make the interval far too narrow).
+    (NaN, NaN) for no rows."""
+    h = np.asarray(hits, dtype=float).reshape(-1)
+    if n_boot < 1:
+        raise VelocityError(f"bootstrap_ci: n_boot must be ≥ 1, got {n_boot}")
+    if not len(h):
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    if groups is None:
+        shares = h[rng.integers(0, len(h), (n_boot, len(h)))].mean(axis=1)
+    else:
+        g = np.asarray(groups).reshape(-1)
+        if len(g) != len(h):
+            raise VelocityError(f"bootstrap_ci: {len(g)} group labels for {len(h)} rows")
+        codes, inv = np.unique(g, return_inverse=True)
+        sums = np.bincount(inv, weights=h, minlength=len(codes))
+        counts = np.bincount(inv, minlength=len(codes)).astype(float)
+        pick = rng.integers(0, len(codes), (n_boot, len(codes)))
+        shares = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
+    lo, hi = np.quantile(shares, [0.025, 0.975])
+    return (float(lo), float(hi))

@@ -22,7 +22,7 @@ from tasks.velocity.estimators import (
     savgol_method,
     window_method,
 )
-from tasks.velocity.kalman import rts_smooth
+from tasks.velocity.kalman import log_likelihood, rts_smooth, student_t_smooth
 from tasks.velocity.positions import (
     foot_points,
     homography_jacobian,
@@ -340,9 +340,24 @@ def _kalman_batched(
             z[j, :G] = np.nan_to_num(s.xy)
             R[j, :G] = np.where(s.observed[:, None, None], s.cov, np.eye(2))
             obs[j, :G] = s.observed
-        xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=cfg.q_value)
+        q_scale: FloatArray | None = None
+        q_row: FloatArray | float = cfg.q_value
+        if cfg.q_grid is not None:
+            grid = np.asarray(cfg.q_grid, dtype=float)
+            ll = np.stack([log_likelihood(z, R, obs, 1.0 / fps, model=cfg.model, q=float(g)) for g in grid])
+            q_row = grid[np.argmax(ll, axis=0)]
+            # the smoother takes one q per call: q_scale carries each row's q relative to the first
+            q_scale = np.broadcast_to((q_row / grid[0])[:, None], obs.shape).copy()
+        q0 = float(cfg.q_grid[0]) if cfg.q_grid is not None else cfg.q_value
+        if cfg.process_dof is not None:
+            if q_scale is not None:
+                raise InvalidArgumentError("process_dof with q_grid", (cfg.process_dof, cfg.q_grid), "one of them")
+            xs, Ps, q_scale = student_t_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=q0,
+                                               dof=cfg.process_dof, n_iter=cfg.process_iter)
+        else:
+            xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=q0, q_scale=q_scale)
         if cfg.huber_k is not None:
-            xs, Ps = _huber_passes(z, R, obs, xs, Ps, fps, cfg)
+            xs, Ps = _huber_passes(z, R, obs, xs, Ps, fps, cfg, q_scale, q0)
         for j, si in enumerate(batch):
             G = len(segs[si].observed)
             out[si] = (xs[j, :G, :2], xs[j, :G, 2:4], Ps[j, :G, 2:4, 2:4])
@@ -351,7 +366,7 @@ def _kalman_batched(
 
 def _huber_passes(
     z: FloatArray, R: FloatArray, obs: npt.NDArray[np.bool_], xs: FloatArray, Ps: FloatArray,
-    fps: float, cfg: VelocityConfig,
+    fps: float, cfg: VelocityConfig, q_scale: FloatArray | None = None, q0: float | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Iteratively reweighted smoothing: (B, T, 2) measurements z with covariances R (B, T, 2, 2)
     whose Mahalanobis residual ``r`` to the smoothed position exceeds ``huber_k`` get ``R · r /
@@ -363,7 +378,8 @@ def _huber_passes(
         Rinv = np.linalg.inv(R)
         r = np.sqrt(np.maximum(np.einsum("bti,btij,btj->bt", e, Rinv, e), 0.0))
         scale = np.where(obs & (r > k), r / k, 1.0)
-        xs, Ps = rts_smooth(z, R * scale[..., None, None], obs, 1.0 / fps, model=cfg.model, q=cfg.q_value)
+        xs, Ps = rts_smooth(z, R * scale[..., None, None], obs, 1.0 / fps, model=cfg.model,
+                            q=cfg.q_value if q0 is None else q0, q_scale=q_scale)
     return xs, Ps
 
 

@@ -54,6 +54,14 @@ class VelocityConfig:
         split_jump_m: None, or split a track where one step between consecutive measured
             frames exceeds this many metres plus 12 m/s × the step's time (a tracking identity
             switch): each side is smoothed on its own instead of across the jump.
+        process_dof: Kalman only: None (Gaussian process noise) or the degrees of freedom of
+            a Student-t process noise, fitted by EM (``process_iter`` iterations;
+            :func:`tasks.velocity.kalman.student_t_smooth`): the smoother follows abrupt
+            velocity changes (hits, stops) without letting the jitter through elsewhere.
+        q_grid: Kalman only: None (``q`` for every track) or candidate process-noise
+            densities; per segment the one with the highest innovation likelihood
+            (:func:`tasks.velocity.kalman.log_likelihood`) is used — a steady skater gets a
+            stiff smoother, a turning one a looser one.
     """
 
     method: str = "kalman"
@@ -68,6 +76,9 @@ class VelocityConfig:
     huber_k: float | None = None
     huber_iter: int = 2
     split_jump_m: float | None = None
+    process_dof: float | None = None
+    process_iter: int = 3
+    q_grid: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -101,6 +112,12 @@ class VelocityConfig:
             raise InvalidArgumentError("huber_k", self.huber_k, "None or > 0")
         if self.split_jump_m is not None and not self.split_jump_m > 0:
             raise InvalidArgumentError("split_jump_m", self.split_jump_m, "None or > 0")
+        if self.process_dof is not None and not self.process_dof > 0:
+            raise InvalidArgumentError("process_dof", self.process_dof, "None or > 0")
+        if self.q_grid is not None and (len(self.q_grid) == 0 or not all(float(g) > 0 for g in self.q_grid)):
+            raise InvalidArgumentError("q_grid", self.q_grid, "None or a non-empty tuple of densities > 0")
+        if not 0 <= self.process_iter <= 20:
+            raise InvalidArgumentError("process_iter", self.process_iter, "0..20")
         if not 1 <= self.huber_iter <= 10:
             raise InvalidArgumentError("huber_iter", self.huber_iter, "1..10")
 

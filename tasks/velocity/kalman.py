@@ -54,6 +54,7 @@ def rts_smooth(
     v0_sd_mps: float = 10.0,
     a0_sd_mps2: float = 5.0,
     smooth: bool = True,
+    q_scale: npt.ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Kalman filter + Rauch–Tung–Striebel smoother over batches of position sequences.
 
@@ -64,16 +65,42 @@ def rts_smooth(
         dt: seconds per step.
         model: ``cv`` or ``ca``; ``q`` its spectral density (see :func:`motion_model`).
         smooth: False returns the causal (forward-filtered) states instead of the smoothed.
+        q_scale: None, or (B, T) factors on the process noise of the step *into* each frame
+            (column 0 unused): a large factor lets the state change quickly there (see
+            :func:`student_t_smooth`).
 
     Returns:
         ``(x, P)``: smoothed states (B, T, d) and covariances (B, T, d, d), d = 4 or 6.
     """
+    xs, Ps, _, _ = _rts(z, R, observed, dt, model, q, v0_sd_mps, a0_sd_mps2, smooth, q_scale)
+    return xs, Ps
+
+
+def log_likelihood(
+    z: npt.ArrayLike, R: npt.ArrayLike, observed: npt.ArrayLike, dt: float, model: str = "cv", q: float = 0.3,
+    skip: int = 2,
+) -> FloatArray:
+    """Gaussian innovation log-likelihood (B,) of each sequence under the motion model with
+    process-noise density ``q`` (inputs as :func:`rts_smooth`): the marginal likelihood used to
+    pick ``q`` per track. The first ``skip`` steps are left out (the velocity prior is diffuse,
+    so they say little about ``q``)."""
+    return _rts(z, R, observed, dt, model, q, 10.0, 5.0, False, None, skip)[3]
+
+
+def _rts(
+    z: npt.ArrayLike, R: npt.ArrayLike, observed: npt.ArrayLike, dt: float, model: str, q: float,
+    v0_sd_mps: float, a0_sd_mps2: float, smooth: bool, q_scale: npt.ArrayLike | None, ll_skip: int = 2,
+) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray]:
+    """:func:`rts_smooth`, plus the lag-one smoothed cross-covariances Cov(x_k+1, x_k) (B, T−1,
+    d, d) when ``smooth`` (None otherwise) and the innovation log-likelihood (B,) from step
+    ``ll_skip`` on."""
     zz = np.asarray(z, dtype=float)
     RR = np.asarray(R, dtype=float)
     obs = np.asarray(observed, dtype=bool)
     B, T = obs.shape
     F, Q = motion_model(model, dt, q)
     d = F.shape[0]
+    qs = np.ones((B, T)) if q_scale is None else np.broadcast_to(np.asarray(q_scale, dtype=float), (B, T))
     Hm = np.zeros((2, d))
     Hm[0, 0] = Hm[1, 1] = 1.0
     x = np.zeros((B, d))
@@ -88,10 +115,11 @@ def rts_smooth(
     xf = np.empty((B, T, d))
     Pf = np.empty((B, T, d, d))
     eye = np.eye(d)
+    ll = np.zeros(B)
     for k in range(T):
         if k > 0:
             x = x @ F.T
-            P = F @ P @ F.T + Q
+            P = F @ P @ F.T + qs[:, k, None, None] * Q
         xp[:, k], Pp[:, k] = x, P
         m = obs[:, k]
         if m.any():
@@ -100,6 +128,9 @@ def rts_smooth(
             S = Pm[:, :2, :2] + Rk
             K = np.linalg.solve(S, Pm[:, :2, :]).transpose(0, 2, 1)  # (b, d, 2) = P Hᵀ S⁻¹
             innov = zz[m, k] - xm[:, :2]
+            if k >= ll_skip:
+                sol = np.linalg.solve(S, innov[..., None])[..., 0]
+                ll[m] -= 0.5 * (np.einsum("bi,bi->b", innov, sol) + np.log(np.linalg.det(S)) + 2 * np.log(2 * np.pi))
             x = x.copy()
             P = P.copy()
             x[m] = xm + np.einsum("bij,bj->bi", K, innov)
@@ -107,12 +138,69 @@ def rts_smooth(
             P[m] = IKH @ Pm @ IKH.transpose(0, 2, 1) + K @ Rk @ K.transpose(0, 2, 1)
         xf[:, k], Pf[:, k] = x, P
     if not smooth:
-        return xf, Pf
+        return xf, Pf, None, ll
     xs = xf.copy()
     Ps = Pf.copy()
+    cross = np.empty((B, max(T - 1, 0), d, d))
     for k in range(T - 2, -1, -1):
         # C = Pf Fᵀ Pp[k+1]⁻¹, via a solve on the symmetric Pp
         C = np.linalg.solve(Pp[:, k + 1], (Pf[:, k] @ F.T).transpose(0, 2, 1)).transpose(0, 2, 1)
         xs[:, k] = xf[:, k] + np.einsum("bij,bj->bi", C, xs[:, k + 1] - xp[:, k + 1])
         Ps[:, k] = Pf[:, k] + C @ (Ps[:, k + 1] - Pp[:, k + 1]) @ C.transpose(0, 2, 1)
-    return xs, Ps
+        cross[:, k] = Ps[:, k + 1] @ C.transpose(0, 2, 1)  # Cov(x_k+1, x_k | all)
+    return xs, Ps, cross, ll
+
+
+def student_t_smooth(
+    z: npt.ArrayLike,
+    R: npt.ArrayLike,
+    observed: npt.ArrayLike,
+    dt: float,
+    model: str = "cv",
+    q: float = 0.3,
+    dof: float = 3.0,
+    n_iter: int = 3,
+    max_scale: float = 1e4,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """RTS smoother whose process noise is Student-t (heavy-tailed) rather than Gaussian, by EM.
+
+    A skater's velocity changes smoothly most of the time and abruptly at a hit, a stop or a
+    sharp turn; one Gaussian process noise must either blur the abrupt changes over a second or
+    let the jitter through everywhere. As a Gaussian scale mixture, Student-t noise with
+    ``dof`` degrees of freedom gives every step its own process-noise factor ``s_k``; EM
+    alternates the smoother (E-step, with the lag-one covariances) and
+    ``s_k = (dof + δ_k) / (dof + d)``, ``δ_k = tr(Q⁻¹ E[w_k w_kᵀ])`` for the smoothed process
+    noise ``w_k = x_k − F x_k−1`` (the M-step of the scale-mixture weights), ``n_iter`` times.
+
+    Args:
+        z, R, observed, dt, model, q: as :func:`rts_smooth`.
+        dof: degrees of freedom ν > 0 (small = heavy tails; ν → ∞ is the Gaussian smoother).
+        n_iter: EM iterations after the first (Gaussian) pass.
+        max_scale: cap on ``s_k``.
+
+    Returns:
+        ``(x, P, s)``: smoothed states (B, T, d), covariances (B, T, d, d) and the process
+        noise factors (B, T) of the last pass (column 0 is 1).
+    """
+    if not dof > 0:
+        raise InvalidArgumentError("dof", dof, "> 0")
+    if n_iter < 0:
+        raise InvalidArgumentError("n_iter", n_iter, "≥ 0")
+    obs = np.asarray(observed, dtype=bool)
+    B, T = obs.shape
+    F, Q = motion_model(model, dt, q)
+    d = F.shape[0]
+    Qinv = np.linalg.inv(Q)
+    scale = np.ones((B, T))
+    xs, Ps, cross, _ = _rts(z, R, obs, dt, model, q, 10.0, 5.0, True, scale)
+    for _ in range(n_iter):
+        if T < 2 or cross is None:
+            break
+        w = xs[:, 1:] - xs[:, :-1] @ F.T  # (B, T-1, d)
+        FP = F[None, None] @ cross.transpose(0, 1, 3, 2)  # F Cov(x_k, x_k+1)
+        Ew = (np.einsum("bti,btj->btij", w, w) + Ps[:, 1:] + F[None, None] @ Ps[:, :-1] @ F.T[None, None]
+              - FP - FP.transpose(0, 1, 3, 2))
+        delta = np.einsum("ij,btji->bt", Qinv, Ew)
+        scale[:, 1:] = np.clip((dof + delta) / (dof + d), 1e-3, max_scale)
+        xs, Ps, cross, _ = _rts(z, R, obs, dt, model, q, 10.0, 5.0, True, scale)
+    return xs, Ps, scale
