@@ -19,6 +19,7 @@ import json
 import pickle
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +62,7 @@ def accuracy(det: RinkNetDetector, frames: list[tuple[np.ndarray, Any]]) -> dict
     gts, lm_truth = [], []
     for _, ft in frames:
         boxes, cls, ign, pts, grp = truth_labels(ft, 1.0, 1.0)
-        gts.append(GroundTruthBoxes(Detections(boxes, np.ones(len(boxes)), cls.astype(np.int32), PERSON_CLASSES), ign))
+        gts.append(GroundTruthBoxes(Detections(boxes, np.ones(len(boxes), np.float32), cls.astype(np.int32), PERSON_CLASSES), ign))
         from tasks.rink import LANDMARK_GROUPS
 
         lm_truth.append((pts, [LANDMARK_GROUPS[g] for g in grp]))
@@ -212,12 +213,49 @@ def print_refiner_report(r: dict[str, Any]) -> None:
           f"(of which crops {sp['refiner_crop_ms_per_frame']:.1f} ms) = {sp['refiner_share_of_rinknet']:.2f}× RinkNet")
 
 
-def landmark_variants() -> dict[str, dict[str, Any]]:
-    """Landmark decoders compared side by side (keyword arguments of RinkNetDetector)."""
+def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dict[str, dict[str, Any]]:
+    """Landmark decoders compared side by side (keyword arguments of RinkNetDetector).
+
+    ``which``: ``all`` (every decoder), ``points`` (the geometry pass without / with the landmark
+    point refiner and its decoding variants), ``final`` (before, the previous default, the
+    point refiner)."""
+    from tasks.detection.landmark_point import (
+        LANDMARK_POINT_MANIFEST,
+        LandmarkPointDecodeConfig,
+        load_point_manifest,
+    )
     from tasks.detection.landmark_refine import LandmarkRefineConfig
     from tasks.homography.measure import MeasureConfig
 
-    return {
+    pdir = points_dir
+    has_points = (pdir or Path(__file__).resolve().parents[1] / "models").joinpath(LANDMARK_POINT_MANIFEST).is_file()
+    points: dict[str, dict[str, Any]] = {}
+    if has_points:
+        base = LandmarkPointDecodeConfig(**load_point_manifest(pdir).get("decode", {}))
+        lp = {"decode": DecodeConfig(), "landmark_points": True, "landmark_points_dir": pdir}
+        points = {
+            "geometry pass + point refiner": lp,
+            "geometry pass + point refiner, union merge": {**lp, "landmark_points_config": replace(base, merge="union")},
+            **{f"geometry pass + point refiner, threshold {t}": {**lp, "landmark_points_config": replace(base, threshold=t)}
+               for t in (0.1, 0.15, 0.2, 0.25, 0.3, 0.4) if t != base.threshold},
+            **{f"geometry pass + point refiner, cover {c:g} px": {**lp, "landmark_points_config": replace(base, cover_px=c)}
+               for c in (16.0, 24.0) if c != base.cover_px},
+            **{f"geometry pass + point refiner, candidates ≥ {c}": {
+                **lp, "landmark_points_config": replace(base, candidate_threshold=c)} for c in (0.1, 0.3) if c != base.candidate_threshold},
+            "geometry pass + point refiner, no located candidates": {**lp, "landmark_points_config": replace(base, use_located=False)},
+            "point refiner without geometry pass": {**lp, "landmark_refine": False},
+        }
+    if which == "points":
+        return {"subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False}, **points}
+    if which == "final":
+        return {
+            "peak (before)": {"decode": DecodeConfig(landmark_subpixel=False), "landmark_refine": False, "landmark_points": False},
+            "subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
+            **{k: v for k, v in points.items() if k in (
+                "geometry pass + point refiner", "geometry pass + point refiner, threshold 0.2",
+                "point refiner without geometry pass")},
+        }
+    legacy: dict[str, dict[str, Any]] = {
         "peak (before)": {"decode": DecodeConfig(landmark_subpixel=False), "landmark_refine": False},
         "peak + 3x3 subpixel": {"decode": DecodeConfig(), "landmark_refine": False},
         "subpixel + geometry pass (default)": {"decode": DecodeConfig()},
@@ -228,15 +266,19 @@ def landmark_variants() -> dict[str, dict[str, Any]]:
         "subpixel + geometry pass, drop unexplained": {
             "decode": DecodeConfig(), "landmark_refine_config": LandmarkRefineConfig(drop_unexplained_px=6.0)},
     }
+    return {**{k: {"landmark_points": False, **v} for k, v in legacy.items()}, **points}
 
 
-def landmark_report(model_dir: Path | None, rendered: dict[str, list[tuple[np.ndarray, Any]]], threads: int) -> dict[str, Any]:
+def landmark_report(
+    model_dir: Path | None, rendered: dict[str, list[tuple[np.ndarray, Any]]], threads: int,
+    points_dir: Path | None = None, which: str = "all",
+) -> dict[str, Any]:
     """Landmark recall within 3 / 5 px, precision at 3 px, median error and ms/frame of
     ``detect_all`` per decoder variant and camera mode, one run (same frames, same model)."""
     from tasks.rink import LANDMARK_GROUPS
 
     out: dict[str, Any] = {}
-    for name, kw in landmark_variants().items():
+    for name, kw in landmark_variants(points_dir, which).items():
         det = RinkNetDetector(model_dir, num_threads=threads, refine=False, **kw)
         det.detect_all([f.copy() for f, _ in next(iter(rendered.values()))[:2]])  # warm-up
         det.reset_landmark_prior()
@@ -288,6 +330,9 @@ def main() -> None:
     ap.add_argument("--refiner", action="store_true", help="before/after the person refiner (one run) instead")
     ap.add_argument("--refiner-dir", type=Path, default=None, help="refiner files (default: models/)")
     ap.add_argument("--landmarks", action="store_true", help="landmark decoders side by side (one run) instead")
+    ap.add_argument("--landmark-points-dir", type=Path, default=None, help="landmark point refiner files (default: models/)")
+    ap.add_argument("--landmark-variants", choices=("all", "points", "final"), default="all",
+                    help="which landmark decoders (--landmarks): all, the point refiner's variants, or the final comparison")
     args = ap.parse_args()
     import torch
 
@@ -318,7 +363,7 @@ def main() -> None:
         with open(args.frames_cache, "wb") as fh:
             pickle.dump({"key": key, "frames": rendered}, fh)
     if args.landmarks:
-        lr = landmark_report(args.model_dir, rendered, args.threads)
+        lr = landmark_report(args.model_dir, rendered, args.threads, args.landmark_points_dir, args.landmark_variants)
         print_landmark_report(lr)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,10 @@ landmark pass switched on or off, so that both run on the same code, clips and s
 
 ``before``: the original peak decoder (no 3×3 sub-pixel mean, no second pass); ``off``: the
 sub-pixel decoder without the second pass; ``on``: the default (both).
+``--landmark-points on|off`` switches the landmark point refiner (tasks/detection/landmark_point.py)
+on or off (default: the detector's default), e.g.
+
+    .venv/bin/python benchmarks/landmark_homography.py --landmark-refine on --landmark-points off --detector default --seeds 1001 1002 1003 --frames 150
 
 Every other argument goes to ``benchmarks/homography.py`` unchanged.
 """
@@ -32,18 +36,36 @@ from tasks.detection.rinknet import DecodeConfig  # noqa: E402
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--landmark-refine", choices=("before", "off", "on"), required=True)
+    ap.add_argument("--landmark-points", choices=("on", "off"), default=None,
+                    help="landmark point refiner on/off (default: the detector's default)")
+    ap.add_argument("--landmark-points-dir", type=Path, default=None,
+                    help="landmark point refiner files (default: models/)")
+    ap.add_argument("--skip-per-frame", action="store_true",
+                    help="do not run the published per-frame method (its cold-start fit costs ≈ 3 s per fixed-view "
+                         "frame here); its columns then read coverage 0 / NaN")
     args, rest = ap.parse_known_args(argv)
+    if args.skip_per_frame:
+        from tasks.homography.types import FrameHomography
+
+        def no_fit(lm: object, *_a: object, **_k: object) -> FrameHomography:
+            return FrameHomography.none(len(lm), "per-frame method skipped")  # type: ignore[arg-type]
+
+        bench.measure_frame = no_fit  # type: ignore[assignment]
     flag = args.landmark_refine == "on"
 
     def detector(name: str = "default", **kw: object) -> object:
         if name in ("default", "rinknet_torch"):
             kw.setdefault("landmark_refine", flag)
+            if args.landmark_points is not None:
+                kw.setdefault("landmark_points", args.landmark_points == "on")
+            if args.landmark_points_dir is not None:
+                kw.setdefault("landmark_points_dir", args.landmark_points_dir)
             if args.landmark_refine == "before":
                 kw.setdefault("decode", DecodeConfig(landmark_subpixel=False))
         return get_landmark_detector(name, **kw)
 
     bench.get_landmark_detector = functools.update_wrapper(detector, get_landmark_detector)  # type: ignore[assignment]
-    print(f"landmark_refine={args.landmark_refine}")
+    print(f"landmark_refine={args.landmark_refine} landmark_points={args.landmark_points or 'default'}")
     return int(bench.main(rest))
 
 

@@ -20,9 +20,13 @@ _EPILOG = (
     "The second-stage person refiner (crops of the full-resolution frame around each RinkNet box; "
     "~20 min on 2 CPU cores, after RinkNet, since it learns RinkNet's own errors):\n\n"
     "  rinkflow train --stage refiner --out models --threads 1\n\n"
-    "writes OUT/refiner.safetensors, OUT/refiner.onnx and OUT/refiner.json. --stage all trains both."
+    "writes OUT/refiner.safetensors, OUT/refiner.onnx and OUT/refiner.json.\n\n"
+    "The second-stage landmark point refiner (fine heatmaps over full-resolution crops at RinkNet's "
+    "landmark candidates; ~20 min single thread):\n\n"
+    "  rinkflow train --stage landmarks --out models --threads 1\n\n"
+    "writes OUT/landmarks.safetensors, OUT/landmarks.onnx and OUT/landmarks.json. --stage all trains all three."
 )
-STAGES = ("rinknet", "refiner", "all")
+STAGES = ("rinknet", "refiner", "landmarks", "all")
 
 
 def register(app: typer.Typer) -> None:
@@ -42,7 +46,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Training seed (sampling, augmentation, init)."),
         threads: int = typer.Option(2, "--threads", help="torch threads."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress messages."),
-        stage: str = typer.Option("rinknet", "--stage", help="What to train: rinknet, refiner or all."),
+        stage: str = typer.Option("rinknet", "--stage", help="What to train: rinknet, refiner, landmarks or all."),
         refiner_cache: Path = typer.Option(
             Path("warehouse/cache/refiner_train.npz"), "--refiner-cache", help="Refiner training crops (.npz)."
         ),
@@ -59,6 +63,24 @@ def register(app: typer.Typer) -> None:
         ),
         refiner_det_threshold: float = typer.Option(
             0.05, "--refiner-det-threshold", help="RinkNet score threshold of the detections the refiner learns from."
+        ),
+        landmarks_cache: Path = typer.Option(
+            Path("warehouse/cache/landmarks_train.npz"), "--landmarks-cache", help="Landmark refiner training crops (.npz)."
+        ),
+        landmarks_clips: int = typer.Option(96, "--landmarks-clips", help="Oracle clips rendered for the landmark refiner."),
+        landmarks_frames_per_clip: int = typer.Option(8, "--landmarks-frames-per-clip", help="Frames per landmark clip."),
+        landmarks_seed0: int = typer.Option(
+            3001, "--landmarks-seed0", help="First landmark clip seed (clips RinkNet and the refiner never saw; "
+            "held-out ≥ 100000, tuning ≥ 200000)."
+        ),
+        landmarks_steps: int = typer.Option(6000, "--landmarks-steps", help="Landmark refiner optimiser steps."),
+        landmarks_batch_size: int = typer.Option(48, "--landmarks-batch-size", help="Crops per landmark refiner step."),
+        landmarks_minutes: float = typer.Option(15.0, "--landmarks-minutes", help="Stop landmark refiner training after this long."),
+        landmarks_context_factor: int = typer.Option(
+            8, "--landmarks-context-factor", help="Context crop = this × the fine crop, shrunk to the crop size (2, 4 or 8)."
+        ),
+        landmarks_mode_balance: float = typer.Option(
+            1.0, "--landmarks-mode-balance", help="Sampling weight ∝ (crops of the camera mode)^−this (0: none, 1: equal modes)."
         ),
     ) -> None:
         """Train RinkNet (persons + landmarks, one network) and/or its person refiner on frames
@@ -79,6 +101,61 @@ def register(app: typer.Typer) -> None:
                            refiner_batch_size, refiner_minutes, seed, threads, refiner_det_threshold, say_r,
                            refiner_class_balance)
             typer.echo(str(out / "refiner.json"))
+        if stage in ("landmarks", "all"):
+            _train_landmarks(out, landmarks_cache, landmarks_clips, landmarks_frames_per_clip, landmarks_seed0,
+                             landmarks_steps, landmarks_batch_size, landmarks_minutes, seed, threads, say_r,
+                             landmarks_context_factor, landmarks_mode_balance)
+            typer.echo(str(out / "landmarks.json"))
+
+
+def _train_landmarks(
+    out: Path, cache: Path, clips: int, frames_per_clip: int, seed0: int, steps: int, batch_size: int,
+    max_minutes: float, seed: int, threads: int, say: Callable[[str], None], context_factor: int = 8,
+    mode_balance: float = 1.0,
+) -> None:
+    """Landmark point refiner stage: crops around the true landmarks and RinkNet's false points
+    (the weights in ``out``, else the shipped ones) on freshly rendered full-resolution frames."""
+    import torch
+
+    from tasks.detection.landmark_point import LandmarkPointDecodeConfig
+    from tasks.detection.landmark_point_model import LandmarkPointConfig, LandmarkPointNet
+    from tasks.detection.rinknet import MODELS_DIR, RinkNetDetector, load_manifest
+    from tasks.detection.training import (
+        LandmarkPointDataConfig,
+        LandmarkPointTrainConfig,
+        build_landmark_point_cache,
+        save_landmark_points,
+        train_landmark_points,
+    )
+
+    t0 = time.perf_counter()
+    torch.set_num_threads(threads)
+    rinknet_dir = out if (out / "rinknet.json").is_file() else MODELS_DIR
+    detector = RinkNetDetector(rinknet_dir, num_threads=threads, refine=False, landmark_points=False)
+    pcfg = LandmarkPointConfig(context_factor=context_factor)
+    data_cfg = LandmarkPointDataConfig()
+    data = build_landmark_point_cache(cache, clips, frames_per_clip, seed0, pcfg, detector, data_cfg, say)
+    data_s = time.perf_counter() - t0
+    say(f"landmark refiner training set: {len(data)} crops from {data.info.get('frames')} frames")
+    cfg = LandmarkPointTrainConfig(steps=steps, batch_size=batch_size, max_minutes=max_minutes, seed=seed,
+                                   num_threads=threads, mode_balance=mode_balance)
+    net, log = train_landmark_points(data, cfg, net=LandmarkPointNet(pcfg), progress=say)
+    info = {
+        "rinknet_sha256": load_manifest(rinknet_dir)["sha256"],
+        "decode": asdict(LandmarkPointDecodeConfig()),
+        "training": {
+            "command": "rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
+            "data_minutes": data_s / 60,
+            # the cache's own build time (data_minutes is this run's, ~0 when the cache was reused)
+            "data_build_minutes": data.info.get("build_minutes", data_s / 60),
+            "data": {"clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0,
+                     "frames": data.info.get("frames"), "crops": len(data), "data_config": asdict(data_cfg)},
+            **{k: v for k, v in log.items() if k != "history"},
+            "final_losses": log["history"][-1] if log["history"] else {},
+        },
+    }
+    save_landmark_points(net, out, info)
+    say(f"wrote the landmark refiner to {out} in {(time.perf_counter() - t0) / 60:.1f} min")
 
 
 def _train_refiner(

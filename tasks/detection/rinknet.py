@@ -322,6 +322,15 @@ class RinkNetDetector:
         refiner_dir: folder with ``refiner.json`` (default: ``model_dir`` when it holds one,
             else the shipped ``models/``); a missing or corrupt file raises :class:`ModelError`.
         refine_config: :class:`~tasks.detection.refine.RefineConfig` (default: the manifest's).
+        landmark_refine: run the geometry-guided second landmark pass
+            (:mod:`tasks.detection.landmark_refine`); ``landmark_refine_config`` tunes it.
+        landmark_points: run the landmark point refiner (:mod:`tasks.detection.landmark_point`:
+            fine heatmaps over full-resolution crops at the landmark candidates) after it;
+            ``False`` keeps RinkNet's own landmark points.
+        landmark_points_dir: folder with ``landmarks.json`` (default: ``model_dir`` when it holds
+            one, else the shipped ``models/``); a missing or corrupt file raises :class:`ModelError`.
+        landmark_points_config: :class:`~tasks.detection.landmark_point.LandmarkPointDecodeConfig`
+            (default: the manifest's).
     """
 
     def __init__(
@@ -339,6 +348,9 @@ class RinkNetDetector:
         refine_config: Any = None,
         landmark_refine: bool = True,
         landmark_refine_config: LandmarkRefineConfig | None = None,
+        landmark_points: bool = False,
+        landmark_points_dir: str | Path | None = None,
+        landmark_points_config: Any = None,
     ) -> None:
         if backend not in BACKENDS:
             raise InvalidArgumentError("backend", backend, ", ".join(BACKENDS))
@@ -365,6 +377,18 @@ class RinkNetDetector:
         self.landmark_refine_enabled = bool(landmark_refine)
         self._lm_prev_H: npt.NDArray[np.float64] | None = None
         self._lm_misses = 0  # frames since the last fit (cold starts are rationed after one)
+        # landmark point refiner (tasks.detection.landmark_point): fine heatmaps over
+        # full-resolution crops at the landmark candidates; files as the person refiner's
+        self.landmark_points: Any = None
+        if landmark_points:
+            from tasks.detection.landmark_point import LANDMARK_POINT_MANIFEST, LandmarkPointRefiner
+
+            if landmark_points_dir is None:
+                own_lp = Path(model_dir) / LANDMARK_POINT_MANIFEST if model_dir is not None else None
+                landmark_points_dir = own_lp.parent if own_lp is not None and own_lp.is_file() else MODELS_DIR
+            self.landmark_points = LandmarkPointRefiner(
+                landmark_points_dir, num_threads=num_threads, config=landmark_points_config
+            )
         # second stage (tasks.detection.refine): re-classify / tighten each person box from a
         # full-resolution crop; its files come from refiner_dir, else model_dir when that holds
         # a refiner.json, else the shipped models/
@@ -400,6 +424,7 @@ class RinkNetDetector:
         key = (
             self.decode,
             self.landmark_refine if self.landmark_refine_enabled else None,
+            None if self.landmark_points is None else (id(self.landmark_points.runner), self.landmark_points.config),
             None if self.refiner is None else (id(self.refiner.runner), self.refiner.config),
             tuple((id(f), f.shape, hashlib.blake2b(f[::47, ::53].tobytes(), digest_size=8).digest()) for f in frames),
         )
@@ -425,16 +450,21 @@ class RinkNetDetector:
                 outs = self.runner(batch)
                 ph, pr, lh, lr = outs[:4]
                 lraw = outs[4] if len(outs) > 4 else None  # cv2.dnn: no pre-mask heat
-                per_scale.append(
-                    [
-                        (
-                            decode_persons(ph[j], pr[j], sx, sy, self.decode),
-                            self._landmarks(chunk[j], lh[j], lr[j], None if lraw is None else lraw[j], sx, sy, scale == 1.0),
-                            sy,
-                        )
-                        for j, (sx, sy) in enumerate(factors)
-                    ]
-                )
+                rows = []
+                lp_inputs = []
+                for j, (sx, sy) in enumerate(factors):
+                    raw_j = None if lraw is None else lraw[j]
+                    lm_j, located_j = self._landmarks(chunk[j], lh[j], lr[j], raw_j, sx, sy, scale == 1.0)
+                    rows.append((decode_persons(ph[j], pr[j], sx, sy, self.decode), lm_j, sy))
+                    if self.landmark_points is not None and scale == 1.0:
+                        from tasks.detection.landmark_point import FrameLandmarkInput
+
+                        lp_inputs.append(FrameLandmarkInput(
+                            lm_j, lh[j] if raw_j is None else raw_j, lr[j], (sx, sy), STRIDE, located_j))
+                if lp_inputs:  # one batched refiner call for the chunk's full-scale landmarks
+                    refined = self.landmark_points.refine(chunk, lp_inputs)
+                    rows = [(p, r, s) for (p, _l, s), r in zip(rows, refined, strict=True)]
+                per_scale.append(rows)
             for j in range(len(chunk)):
                 if len(self.scales) == 1:
                     persons.append(per_scale[0][j][0])
@@ -454,18 +484,19 @@ class RinkNetDetector:
         sx: float,
         sy: float,
         full_scale: bool,
-    ) -> LandmarkDetections:
+    ) -> tuple[LandmarkDetections, LandmarkDetections | None]:
         """One frame's landmarks: the peak decode, then (full-scale pass, when enabled) the
         geometry-guided second pass on the heat before peak masking (or the masked heat
-        where the runtime gives no other)."""
+        where the runtime gives no other). Also returns the pass's ``located`` projections
+        (None when it did not run)."""
         first = decode_landmarks(heat, reg, sx, sy, self.decode, raw)
         if not (self.landmark_refine_enabled and full_scale):
-            return first
+            return first, None
         from tasks.detection.landmark_refine import refine_landmarks
 
         if self._lm_prev_H is None and self._lm_misses % self.landmark_refine.cold_start_every:
             self._lm_misses += 1
-            return first
+            return first, None
         peak_uv = None
         if raw is not None and self.decode.landmark_subpixel and self.landmark_refine.crowded_peak_position:
             peak_uv = decode_landmarks(heat, reg, sx, sy, self.decode).uv  # same points, peak positions
@@ -475,7 +506,7 @@ class RinkNetDetector:
         )
         self._lm_prev_H = res.fit.H
         self._lm_misses = 0 if res.fit.H is not None else self._lm_misses + 1
-        return res.detections
+        return res.detections, (res.located if res.fit.H is not None else None)
 
     def reset_landmark_prior(self) -> None:
         """Forget the camera carried from the last frame (call between unrelated videos; not

@@ -866,3 +866,477 @@ def refiner_model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
     if figures_md:
         lines += ["", figures_md]
     return "\n".join(lines) + "\n"
+
+
+# --- landmark point refiner (second stage, tasks.detection.landmark_point) -------------------
+
+#: camera modes of the landmark refiner's training clips: 3/8 zoomed-in, 3/8 panning (few landmarks
+#: each; circle points there need the most training), 2/8 fixed
+LANDMARK_POINT_MODES = ("zoom", "panning", "fixed", "zoom", "panning", "zoom", "panning", "fixed")
+
+
+@dataclass(frozen=True)
+class LandmarkPointDataConfig:
+    """How landmark refiner training crops are drawn from each rendered frame (px at 1280 wide).
+
+    Attributes:
+        truth_crops: crops per visible landmark, centred at the landmark + a uniform shift of at
+            most ``jitter_px`` per axis (inference crops are centred on candidates up to the cover
+            distance from a landmark).
+        jitter_px: see ``truth_crops``.
+        false_crops: crops per frame centred on RinkNet points (after the geometry pass) farther
+            than ``false_px`` from every visible landmark of their group (its false peaks), ±2 px.
+        false_px: see ``false_crops``.
+        random_crops: crops per frame at random image positions.
+        max_truth_crops: truth-centred crops per frame at most (a random subset beyond).
+    """
+
+    truth_crops: int = 1
+    jitter_px: float = 22.0
+    false_crops: int = 8
+    false_px: float = 6.0
+    random_crops: int = 3
+    max_truth_crops: int = 40
+
+    def __post_init__(self) -> None:
+        for name in ("truth_crops", "false_crops", "random_crops", "max_truth_crops"):
+            if getattr(self, name) < 0:
+                raise InvalidArgumentError(name, getattr(self, name), "an integer >= 0")
+        if not self.jitter_px >= 0 or not self.false_px > 0:
+            raise InvalidArgumentError("jitter_px/false_px", (self.jitter_px, self.false_px), "jitter >= 0, false_px > 0")
+
+
+@dataclass
+class LandmarkPointData:
+    """Landmark refiner training crops: fine / context (N, c, c, 3) uint8, the visible landmarks
+    in each fine crop's pixels (flat (P, 2) float32 + group (P,) + per-crop counts (N,)), the
+    in-image landmarks hidden by a body or the boards (flat (Q, 2), group (Q,), counts (N,)),
+    camera mode (N,) int64 (index into ``("fixed", "panning", "zoom")``) and source (N,) int64
+    (0 truth-centred, 1 false RinkNet point, 2 random)."""
+
+    fine: npt.NDArray[np.uint8]
+    context: npt.NDArray[np.uint8]
+    points: npt.NDArray[np.float32]
+    point_group: npt.NDArray[np.int64]
+    n_points: npt.NDArray[np.int64]
+    ignore: npt.NDArray[np.float32]
+    ignore_group: npt.NDArray[np.int64]
+    n_ignore: npt.NDArray[np.int64]
+    mode: npt.NDArray[np.int64]
+    source: npt.NDArray[np.int64]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._p0 = np.concatenate([[0], np.cumsum(self.n_points)]).astype(np.int64)
+        self._q0 = np.concatenate([[0], np.cumsum(self.n_ignore)]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return len(self.fine)
+
+    def crop_points(self, i: int) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+        """Visible points (M, 2), groups (M,), hidden points (K, 2), groups (K,) of crop ``i``."""
+        a, b = self._p0[i], self._p0[i + 1]
+        c, d = self._q0[i], self._q0[i + 1]
+        return self.points[a:b], self.point_group[a:b], self.ignore[c:d], self.ignore_group[c:d]
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".partial.npz")
+        np.savez(tmp, fine=self.fine, context=self.context, points=self.points, point_group=self.point_group,
+                 n_points=self.n_points, ignore=self.ignore, ignore_group=self.ignore_group, n_ignore=self.n_ignore,
+                 mode=self.mode, source=self.source, info=np.array(json.dumps(self.info)))
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> LandmarkPointData:
+        try:
+            z = np.load(path)
+            return cls(z["fine"], z["context"], z["points"], z["point_group"], z["n_points"], z["ignore"],
+                       z["ignore_group"], z["n_ignore"], z["mode"], z["source"], json.loads(str(z["info"])))
+        except (OSError, KeyError, ValueError) as exc:
+            raise ModelError(f"landmark refiner training cache {path}: unreadable ({exc})") from exc
+
+
+def landmark_point_configs(n_clips: int, seed0: int, n_frames: int = 120) -> list[Any]:
+    """Oracle clips for the landmark refiner: modes cycled per :data:`LANDMARK_POINT_MODES`, every
+    7th clip the study3 scenario, every 10th at 1920×1080, the rest drawn from the seed."""
+    from tasks.synth.config import randomize
+
+    out = []
+    for i in range(n_clips):
+        kw: dict[str, Any] = {"camera": LANDMARK_POINT_MODES[i % len(LANDMARK_POINT_MODES)]}
+        if i % 10 == 9:
+            kw.update(width=1920, height=1080)
+        out.append(randomize(seed0 + i, scenario="study3" if i % 7 == 6 else "game", n_frames=n_frames, **kw))
+    return out
+
+
+def landmark_point_frame_samples(
+    frame: npt.NDArray[np.uint8],
+    ft: Any,
+    first: Any,
+    point_cfg: Any,
+    cfg: LandmarkPointDataConfig,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8], list[tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64]]], npt.NDArray[np.int64]]:
+    """Training crops of one full-resolution frame (H, W, 3) with its oracle truth ``ft`` and
+    RinkNet's landmark points ``first``: fine crops, context crops, per crop (visible points,
+    groups, hidden points, groups) in fine-crop pixels, and the source of each crop."""
+    from tasks.detection.landmark_point import crop_side_px, extract_point_crops
+
+    H, W = frame.shape[:2]
+    px = W / 1280.0
+    uv_all = np.asarray(ft.lm_uv, np.float64)
+    vis = np.asarray(ft.lm_visible, bool)
+    gl = {g: i for i, g in enumerate(LANDMARK_GROUPS)}
+    grp_all = np.array([gl[str(g)] for g in np.asarray(ft.lm_group)], np.int64)
+    with np.errstate(invalid="ignore"):
+        inimg = np.isfinite(uv_all).all(axis=1) & (uv_all[:, 0] >= 0) & (uv_all[:, 0] < W) & (uv_all[:, 1] >= 0) & (uv_all[:, 1] < H)
+    hidden = inimg & ~vis
+    tv, tg = uv_all[vis], grp_all[vis]
+    centres: list[npt.NDArray[np.float64]] = []
+    sources: list[int] = []
+    # 1. around visible landmarks
+    if len(tv) and cfg.truth_crops:
+        c = np.repeat(tv, cfg.truth_crops, axis=0) + rng.uniform(-cfg.jitter_px, cfg.jitter_px, (len(tv) * cfg.truth_crops, 2)) * px
+        if len(c) > cfg.max_truth_crops:
+            c = c[rng.choice(len(c), cfg.max_truth_crops, replace=False)]
+        centres.append(c)
+        sources += [0] * len(c)
+    # 2. RinkNet's false points
+    if len(first) and cfg.false_crops:
+        fu = np.asarray(first.uv, np.float64)
+        fg = np.array([gl[str(g)] for g in first.group], np.int64)
+        far = np.ones(len(fu), bool)
+        for i in range(len(fu)):
+            same = tg == fg[i]
+            if same.any() and np.hypot(*(tv[same] - fu[i]).T).min() <= cfg.false_px * px:
+                far[i] = False
+        f = fu[far]
+        if len(f) > cfg.false_crops:
+            f = f[rng.choice(len(f), cfg.false_crops, replace=False)]
+        if len(f):
+            centres.append(f + rng.uniform(-2, 2, f.shape) * px)
+            sources += [1] * len(f)
+    # 3. random positions
+    if cfg.random_crops:
+        centres.append(np.stack([rng.uniform(0, W, cfg.random_crops), rng.uniform(0, H, cfg.random_crops)], axis=1))
+        sources += [2] * cfg.random_crops
+    cen = np.round(np.concatenate(centres)).astype(np.int64) if centres else np.zeros((0, 2), np.int64)
+    fine, ctx, regions = extract_point_crops(frame, cen, point_cfg.crop, point_cfg.context_factor)
+    side = crop_side_px(point_cfg.crop, W)
+    scale = point_cfg.crop / side
+    def local(uv: npt.NDArray[np.float64], x0: int, y0: int) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+        q = (uv - np.array([x0, y0], np.float64)) * scale
+        ok = (q[:, 0] >= 0) & (q[:, 0] < point_cfg.crop) & (q[:, 1] >= 0) & (q[:, 1] < point_cfg.crop)
+        return q.astype(np.float32), ok
+
+    hu, hg = uv_all[hidden], grp_all[hidden]
+    labels = []
+    for x0, y0, _x1, _y1 in regions.tolist():
+        q, ok = local(tv, x0, y0)
+        hq, hok = local(hu, x0, y0)
+        labels.append((q[ok], tg[ok], hq[hok], hg[hok]))
+    return fine, ctx, labels, np.asarray(sources, np.int64)
+
+
+def build_landmark_point_cache(
+    path: Path,
+    n_clips: int,
+    frames_per_clip: int,
+    seed0: int,
+    point_cfg: Any,
+    detector: Any,
+    data_cfg: LandmarkPointDataConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> LandmarkPointData:
+    """Render ``n_clips`` oracle clips (:func:`landmark_point_configs` from ``seed0``; full
+    resolution), run ``detector`` (RinkNet with its default landmark decoding) on each sampled
+    frame and store the training crops at ``path`` (reused when present and its settings match)."""
+    from tasks.synth.clip import PreparedClip
+
+    data_cfg = data_cfg or LandmarkPointDataConfig()
+    from tasks.detection.rinknet import MODELS_DIR
+
+    rinknet_sha = ""
+    if (MODELS_DIR / MANIFEST_NAME).is_file():
+        rinknet_sha = json.loads((MODELS_DIR / MANIFEST_NAME).read_text()).get("sha256", {}).get(ONNX_NAME, "")
+    meta = {"n_clips": n_clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "point": point_cfg.to_dict(),
+            "data": asdict(data_cfg), "rinknet_onnx_sha256": rinknet_sha, "modes": list(LANDMARK_POINT_MODES)}
+    if path.is_file():
+        cached = LandmarkPointData.load(path)
+        if cached.info.get("cache_meta") == meta:
+            if progress:
+                progress(f"reusing landmark refiner training cache {path} ({len(cached)} crops)")
+            return cached
+    t_build = time.perf_counter()
+    rng = np.random.default_rng([seed0, 0x1A4D])
+    modes = ("fixed", "panning", "zoom")
+    fines, ctxs, labels, sources, mode = [], [], [], [], []
+    n_frames = 0
+    for ci, cfg in enumerate(landmark_point_configs(n_clips, seed0)):
+        clip = PreparedClip(cfg)
+        ks = sorted(set(np.linspace(0, cfg.n_frames - 1, frames_per_clip).round().astype(int).tolist()))
+        rendered = [clip.render(int(k), cfg.jpeg_quality) for k in ks]
+        if hasattr(detector, "reset_landmark_prior"):
+            detector.reset_landmark_prior()
+        lms = detector.detect_all([img for img, _ in rendered])[1]
+        for (img, ft), lm in zip(rendered, lms, strict=True):
+            f, c, lab, src = landmark_point_frame_samples(img, ft, lm, point_cfg, data_cfg, rng)
+            fines.append(f)
+            ctxs.append(c)
+            labels += lab
+            sources.append(src)
+            mode.append(np.full(len(src), modes.index(cfg.camera), np.int64))
+            n_frames += 1
+        if progress and (ci + 1) % 8 == 0:
+            progress(f"landmark refiner data: clip {ci + 1}/{n_clips}, {sum(len(s) for s in sources)} crops")
+    data = LandmarkPointData(
+        np.concatenate(fines), np.concatenate(ctxs),
+        np.concatenate([lab[0] for lab in labels]).reshape(-1, 2).astype(np.float32),
+        np.concatenate([lab[1] for lab in labels]).astype(np.int64),
+        np.array([len(lab[0]) for lab in labels], np.int64),
+        np.concatenate([lab[2] for lab in labels]).reshape(-1, 2).astype(np.float32),
+        np.concatenate([lab[3] for lab in labels]).astype(np.int64),
+        np.array([len(lab[2]) for lab in labels], np.int64),
+        np.concatenate(mode), np.concatenate(sources),
+        {"cache_meta": meta, "frames": n_frames, "build_minutes": (time.perf_counter() - t_build) / 60},
+    )
+    data.save(path)
+    return data
+
+
+@dataclass(frozen=True)
+class LandmarkPointTrainConfig:
+    """Everything that determines a landmark refiner training run (printed into its manifest).
+
+    ``mode_balance``: sampling weight ∝ (crops of the camera mode)^−mode_balance (zoomed-in
+    frames have few landmarks, hence few crops)."""
+
+    steps: int = 6000
+    batch_size: int = 48
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    offset_weight: float = 1.0
+    sigma_cells: float = 0.7
+    mode_balance: float = 1.0
+    seed: int = 0
+    num_threads: int = 1
+    log_every: int = 100
+    max_minutes: float = 15.0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise InvalidArgumentError("steps/batch_size", (self.steps, self.batch_size), "integers >= 1")
+        if not 0.0 <= self.mode_balance <= 1.0:
+            raise InvalidArgumentError("mode_balance", self.mode_balance, "a number in [0, 1]")
+        if self.max_minutes <= 0 or self.sigma_cells <= 0:
+            raise InvalidArgumentError("max_minutes/sigma_cells", (self.max_minutes, self.sigma_cells), "positive numbers")
+
+
+def _photometric(fine: npt.NDArray[np.uint8], ctx: npt.NDArray[np.uint8], rng: np.random.Generator) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
+    """The same brightness / contrast / colour cast on both crops of a pair (B, c, c, 3), noise and
+    blur on the fine one."""
+    n = len(fine)
+    contrast = rng.uniform(0.75, 1.25, (n, 1, 1, 1)).astype(np.float32)
+    bright = rng.uniform(-25, 25, (n, 1, 1, 1)).astype(np.float32)
+    cast = rng.uniform(0.9, 1.1, (n, 1, 1, 3)).astype(np.float32)
+    out = []
+    for a in (fine, ctx):
+        f = (a.astype(np.float32) - np.float32(128.0)) * contrast * cast + np.float32(128.0) + bright
+        out.append(f)
+    noisy = rng.random(n) < 0.4
+    if noisy.any():
+        out[0][noisy] += rng.normal(0, 1, out[0][noisy].shape).astype(np.float32) * rng.uniform(1, 6, (int(noisy.sum()), 1, 1, 1)).astype(np.float32)
+    f8, c8 = (np.clip(a, 0, 255).astype(np.uint8) for a in out)
+    for i in np.flatnonzero(rng.random(n) < 0.2):
+        f8[i] = cv2.GaussianBlur(f8[i], (3, 3), 0)
+    return f8, c8
+
+
+def train_landmark_points(
+    data: LandmarkPointData,
+    cfg: LandmarkPointTrainConfig,
+    net: Any = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """Fit the landmark refiner (:class:`~tasks.detection.landmark_point_model.LandmarkPointNet`)
+    on ``data``: mode-balanced sampling, flips, photometric jitter, focal heatmap + offset loss,
+    AdamW + cosine schedule over whichever of ``steps`` / ``max_minutes`` ends first."""
+    import torch
+
+    from tasks.detection.landmark_point_model import (
+        LandmarkPointNet,
+        encode_point_targets,
+        point_loss,
+    )
+
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(cfg.seed)
+    net = net if net is not None else LandmarkPointNet()
+    pc = net.config
+    net.train()
+    counts = np.bincount(data.mode, minlength=3).astype(np.float64)
+    w = np.power(np.maximum(counts, 1.0), -cfg.mode_balance)[data.mode]
+    p = w / w.sum()
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    warm = min(100, cfg.steps // 10 + 1)
+    t0 = time.perf_counter()
+    history: list[dict[str, float]] = []
+    running: dict[str, float] = {}
+    step = 0
+    for step in range(1, cfg.steps + 1):
+        frac = max((step - 1) / cfg.steps, (time.perf_counter() - t0) / 60 / cfg.max_minutes)
+        if frac >= 1.0:
+            if progress:
+                progress(f"stopping before step {step}: max_minutes={cfg.max_minutes} reached")
+            step -= 1
+            break
+        lr = cfg.lr * min(1.0, step / warm) * 0.5 * (1 + np.cos(np.pi * frac))
+        for group in opt.param_groups:
+            group["lr"] = lr
+        idx = np.sort(rng.choice(len(data), size=cfg.batch_size, p=p))
+        fine, ctx = data.fine[idx].copy(), data.context[idx].copy()
+        flip = rng.random(len(idx)) < 0.5
+        fine[flip] = fine[flip][:, :, ::-1]
+        ctx[flip] = ctx[flip][:, :, ::-1]
+        fine, ctx = _photometric(fine, ctx, rng)
+        targets = []
+        for j, i in enumerate(idx):
+            pts, grp, ign, igg = data.crop_points(int(i))
+            if flip[j]:
+                pts = np.stack([pc.crop - pts[:, 0], pts[:, 1]], axis=1) if len(pts) else pts
+                ign = np.stack([pc.crop - ign[:, 0], ign[:, 1]], axis=1) if len(ign) else ign
+            targets.append(encode_point_targets(pts, grp, ign, igg, pc, cfg.sigma_cells))
+        xf = torch.from_numpy(fine).permute(0, 3, 1, 2).float() / 255.0
+        xc = torch.from_numpy(ctx).permute(0, 3, 1, 2).float() / 255.0
+        t = {k: torch.from_numpy(np.stack([d[k] for d in targets])) for k in targets[0]}
+        out = net(xf, xc)
+        loss, parts = point_loss(out, t, cfg.offset_weight)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        opt.step()
+        for k, v in parts.items():
+            running[k] = running.get(k, 0.0) + v
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, "lr": lr, **{k: v / n for k, v in running.items()}}
+            history.append(rec)
+            running = {}
+            if progress:
+                progress(" ".join(f"{k}={v:.3g}" for k, v in rec.items()))
+    net.eval()
+    log = {"steps_done": step, "train_minutes": (time.perf_counter() - t0) / 60, "history": history,
+           "train_config": asdict(cfg), "mode_counts": counts.astype(int).tolist()}
+    return net, log
+
+
+def save_landmark_points(net: Any, out_dir: Path, info: dict[str, Any]) -> dict[str, Any]:
+    """Write ``landmarks.safetensors``, ``landmarks.onnx`` and ``landmarks.json`` (config, sha256s,
+    ``info``) to out_dir."""
+    import torch
+    from safetensors.torch import save_file
+
+    from tasks.detection.landmark_point import (
+        LANDMARK_POINT_MANIFEST,
+        LANDMARK_POINT_ONNX,
+        LANDMARK_POINT_WEIGHTS,
+    )
+    from tasks.detection.landmark_point_model import LandmarkPointExport
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    net = net.eval()
+    save_file({k: v.detach().contiguous() for k, v in net.state_dict().items()}, str(out_dir / LANDMARK_POINT_WEIGHTS))
+    cfg = net.config
+    dummy = torch.zeros(2, cfg.crop, cfg.crop, 3, dtype=torch.uint8)
+    torch.onnx.export(
+        LandmarkPointExport(net).eval(),
+        (dummy, dummy.clone()),
+        str(out_dir / LANDMARK_POINT_ONNX),
+        dynamo=False,
+        input_names=["fine_bgr", "context_bgr"],
+        output_names=["heat", "offset"],
+        dynamic_axes={"fine_bgr": {0: "n"}, "context_bgr": {0: "n"}, "heat": {0: "n"}, "offset": {0: "n"}},
+        opset_version=17,
+    )
+    manifest = {
+        "name": "landmarks",
+        "config": cfg.to_dict(),
+        "landmark_groups": list(LANDMARK_GROUPS),
+        "sha256": {n: sha256_file(out_dir / n) for n in (LANDMARK_POINT_WEIGHTS, LANDMARK_POINT_ONNX)},
+        **info,
+    }
+    (out_dir / LANDMARK_POINT_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def load_landmark_points_torch(model_dir: Path) -> Any:
+    """The landmark refiner torch module (eval mode) from verified safetensors weights."""
+    from safetensors.torch import load_file
+
+    from tasks.detection.landmark_point import (
+        LANDMARK_POINT_WEIGHTS,
+        load_point_manifest,
+        verified_point_path,
+    )
+    from tasks.detection.landmark_point_model import LandmarkPointConfig, LandmarkPointNet
+
+    manifest = load_point_manifest(model_dir)
+    path = verified_point_path(model_dir, LANDMARK_POINT_WEIGHTS)
+    net = LandmarkPointNet(LandmarkPointConfig.from_dict(manifest["config"]))
+    try:
+        net.load_state_dict(load_file(str(path)))
+    except Exception as exc:  # safetensors raises its own error types
+        raise ModelError(f"landmark refiner model file {path}: cannot load weights ({exc})") from exc
+    return net.eval()
+
+
+def landmark_point_model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
+    """The landmark point refiner's section of ``models/MODEL_CARD.md`` from its manifest plus figures."""
+    tr = manifest.get("training", {})
+    data = tr.get("data", {})
+    cfg = manifest["config"]
+    c, k = cfg["crop"], cfg["context_factor"]
+    lines = [
+        "## Landmark point refiner (second stage) — `landmarks.*`",
+        "",
+        f"A tiny two-stream CNN over a {c}×{c} crop of the **full-resolution** frame (at 1280 px wide; scaled "
+        f"with the width) plus a {c * k}×{c * k} context crop around the same point shrunk to {c}×{c}, cut wherever "
+        "RinkNet's landmark heat (before peak masking), its landmark points or the geometry pass's camera say a "
+        f"landmark may be. Output: a stride-{cfg['stride']} heatmap per landmark group ({cfg['n_groups']}) plus "
+        "sub-cell offsets, so points 4 px apart get separate peaks. Decoded with 3×3 peaks, per-group NMS across "
+        "crops; inside the crops its points replace RinkNet's. Off by default (it costs ≈ 2.4× RinkNet's CPU time and "
+        "its better landmarks change no velocity figure); `RinkNetDetector(landmark_points=True)`, or "
+        "`detector_options` / `landmark_options` `{landmark_points: true}` in the pipeline config, turns it on.",
+        "",
+        "| file | sha256 |",
+        "|---|---|",
+        *[f"| `{n}` | `{h}` |" for n, h in manifest["sha256"].items()],
+        "| `landmarks.json` | manifest: config, checksums, decoding, the RinkNet weights it learnt from, training log |",
+        "",
+        "```",
+        str(tr.get("command", "rinkflow train --stage landmarks")),
+        "```",
+        "",
+        f"Data: {data.get('clips')} oracle clips (seeds {data.get('seed0')}–{(data.get('seed0') or 0) + (data.get('clips') or 1) - 1}; "
+        "3/8 zoomed-in, 3/8 panning, 2/8 fixed, every 10th at 1920×1080; never seen by RinkNet or the person refiner; "
+        "held-out ≥ 100000 and tuning ≥ 200000 "
+        f"untouched) × {data.get('frames_per_clip')} frames = {data.get('frames')} frames → {data.get('crops')} crop pairs "
+        "(around each visible landmark with a uniform shift, at RinkNet's false landmark points, at random places; "
+        "landmarks hidden by a body are don't-care). "
+        f"Building them took {tr.get('data_build_minutes', tr.get('data_minutes', float('nan'))):.1f} min, "
+        f"training {tr.get('train_minutes', float('nan')):.1f} min for {tr.get('steps_done', '?')} steps (1 thread) on this "
+        f"shared 2-core CPU; camera modes sampled ∝ (crops of the mode)^−{tr.get('train_config', {}).get('mode_balance', '?')}.",
+        "",
+        f"Architecture: `{json.dumps(cfg)}`; decoding: `{json.dumps(manifest.get('decode', {}))}`",
+        "",
+        f"Training config: `{json.dumps(tr.get('train_config', {}))}`",
+        "",
+        f"Final losses: `{json.dumps({k2: round(v, 4) for k2, v in tr.get('final_losses', {}).items()})}`",
+    ]
+    if figures_md:
+        lines += ["", figures_md]
+    return "\n".join(lines) + "\n"

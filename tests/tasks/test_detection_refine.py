@@ -218,4 +218,4 @@ def test_rinkflow_train_refuses_an_unknown_stage_with_a_one_line_reason() -> Non
 
     res = CliRunner().invoke(app, ["train", "--stage", "everything", "--quiet"])
     assert res.exit_code == 2
-    assert "invalid --stage='everything'; allowed: rinknet, refiner, all" in res.output
+    assert "invalid --stage='everything'; allowed: rinknet, refiner, landmarks, all" in res.output

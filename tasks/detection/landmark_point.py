@@ -1,0 +1,491 @@
+"""Second-stage landmark point refiner: fine heatmaps over full-resolution crops.
+
+RinkNet's landmark head works at stride 4 of a 640×352 input (8 px per cell at 1280 px wide):
+landmarks of one group closer than about two cells — a faceoff circle's extreme and its two
+hash-mark feet in a wide view — share a peak, and the head holds one sub-cell offset per cell
+(docs/benchmarks/detection.md, "Landmarks"). This stage looks again at the **full-resolution**
+frame wherever RinkNet (or the fitted camera) says a landmark may be:
+
+1. *candidates* (:func:`heat_candidates`): RinkNet's landmark points, the cells of its heat
+   before peak masking above a low threshold (their decoded positions), and, when the geometry
+   pass fitted a camera, the template landmarks it projects inside the image (``located``);
+2. *crops* (:func:`crop_centres`, :func:`point_regions`): a greedy cover of the candidates by
+   fixed-size windows (``crop`` px at the 1280-px scale; a candidate within ``cover_px`` of a
+   window's centre is covered), each cut twice — at full resolution and, for context,
+   ``context_factor``× larger and downscaled;
+3. one batched onnxruntime call for all crops of a batch of frames
+   (:mod:`tasks.detection.landmark_point_model`, shipped as ``models/landmarks.onnx``): a
+   stride-2 heatmap per landmark group plus sub-cell offsets;
+4. *decoding* (:func:`decode_crops`): peaks above ``threshold`` in each crop's interior, mapped
+   back to frame pixels, then per-group NMS at ``nms_px`` across crops;
+5. *merging* (:func:`merge_points`): inside the crops the refiner's points replace RinkNet's
+   (``merge="replace"``), outside them RinkNet's points stay.
+
+Only points of the refiner's heatmap are detections; candidates and projections never are.
+Detections keep group labels only (names empty), as the first pass.
+All pixel settings are at the 1280-px-wide scale and scale with the frame width.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from tasks.detection.base import Frame
+from tasks.detection.refine import extract_crops
+from tasks.detection.rinknet import MODELS_DIR, load_manifest, ort_session, verified_path
+from tasks.detection.types import DetectionError, LandmarkDetections
+from tasks.errors import InvalidArgumentError, ModelError
+from tasks.rink import LANDMARK_GROUPS
+
+LANDMARK_POINT_MANIFEST = "landmarks.json"
+LANDMARK_POINT_WEIGHTS = "landmarks.safetensors"
+LANDMARK_POINT_ONNX = "landmarks.onnx"
+MERGES = ("replace", "union")
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class LandmarkPointError(DetectionError):
+    """Input of the landmark point refiner is malformed (shapes, dtypes, sizes)."""
+
+
+@dataclass(frozen=True)
+class LandmarkPointDecodeConfig:
+    """How candidates become crops and refiner heatmaps become points (px at 1280 px wide).
+
+    Attributes:
+        candidate_threshold: lowest pre-mask RinkNet heat of a cell that becomes a candidate.
+        threshold: lowest refiner peak score of a detection.
+        nms_px: same-group refiner peaks closer than this are one point (the higher kept).
+        cover_px: a candidate within this distance (per axis) of a crop centre is covered by it.
+        interior_px: peaks closer than this to a crop's edge are ignored (another crop covers them).
+        max_crops: crops per frame at most (highest-scored candidates first).
+        use_located: projections of the fitted camera (the geometry pass's ``located``) are
+            candidates too.
+        merge: ``replace``: inside the crops' interiors the refiner's points replace RinkNet's;
+            ``union``: RinkNet's points are kept unless a refiner point of their group lies
+            within ``merge_px``.
+        merge_px: see ``merge``.
+    """
+
+    candidate_threshold: float = 0.15
+    threshold: float = 0.3
+    nms_px: float = 2.0
+    cover_px: float = 20.0
+    interior_px: float = 4.0
+    max_crops: int = 96
+    use_located: bool = True
+    merge: str = "replace"
+    merge_px: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("candidate_threshold", "threshold"):
+            v = getattr(self, name)
+            if not 0.0 < v < 1.0:
+                raise InvalidArgumentError(name, v, "a number in (0, 1)")
+        for name in ("nms_px", "cover_px", "merge_px"):
+            if not getattr(self, name) > 0:
+                raise InvalidArgumentError(name, getattr(self, name), "a number > 0")
+        if self.interior_px < 0:
+            raise InvalidArgumentError("interior_px", self.interior_px, "a number >= 0")
+        if self.max_crops < 1:
+            raise InvalidArgumentError("max_crops", self.max_crops, "an integer >= 1")
+        if self.merge not in MERGES:
+            raise InvalidArgumentError("merge", self.merge, " or ".join(MERGES))
+
+
+# --- candidates and crops ------------------------------------------------------------------
+
+
+def heat_candidates(
+    heat: npt.ArrayLike,
+    reg: npt.ArrayLike,
+    scale_xy: tuple[float, float],
+    stride: int,
+    threshold: float,
+) -> tuple[FloatArray, npt.NDArray[np.float32]]:
+    """Cells of a landmark heatmap above ``threshold`` as frame-pixel candidates.
+
+    heat: (G, h, w) float (RinkNet's landmark heat before peak masking); reg: (2, h, w) float
+    sub-cell offsets; scale_xy: (sx, sy) network-input size / frame size. Returns (K, 2) decoded
+    positions (cell + offset, frame pixels) and (K,) their heat, any group.
+    """
+    h = np.asarray(heat)
+    r = np.asarray(reg)
+    if h.ndim != 3 or r.shape != (2, *h.shape[1:]):
+        raise LandmarkPointError(f"heat_candidates: heat must be (G, h, w) and reg (2, h, w); got {h.shape} and {r.shape}")
+    for name, a in (("heat", h), ("reg", r)):
+        if not np.issubdtype(a.dtype, np.floating):
+            raise LandmarkPointError(f"heat_candidates: {name} must be a float array, got dtype {a.dtype}")
+    # one candidate per cell (the groups share the offset map)
+    top = h.max(axis=0)
+    iy, ix = np.nonzero(top >= threshold)
+    score = top[iy, ix].astype(np.float32)
+    sx, sy = scale_xy
+    u = (ix + r[0, iy, ix]) * stride / sx
+    v = (iy + r[1, iy, ix]) * stride / sy
+    return np.stack([u, v], axis=1).astype(np.float64), score
+
+
+def crop_centres(
+    cand_uv: npt.ArrayLike, cand_score: npt.ArrayLike, image_wh: tuple[int, int], cover_px: float, max_crops: int
+) -> npt.NDArray[np.int64]:
+    """Greedy cover of candidates (K, 2) frame px, scores (K,) by crop centres (C, 2) int px.
+
+    The highest-scored uncovered candidate inside the image opens a crop centred on it (the
+    mean of the uncovered candidates within ``cover_px / 2``, rounded); every candidate within
+    ``cover_px`` of the centre on both axes is covered. At most ``max_crops`` centres."""
+    uv = np.asarray(cand_uv, np.float64).reshape(-1, 2)
+    sc = np.asarray(cand_score, np.float64).reshape(-1)
+    if len(sc) != len(uv):
+        raise LandmarkPointError(f"crop_centres: {len(uv)} candidates but {len(sc)} scores")
+    W, H = image_wh
+    ok = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    uv, sc = uv[ok], sc[ok]
+    covered = np.zeros(len(uv), bool)
+    centres: list[tuple[int, int]] = []
+    for i in np.argsort(-sc, kind="stable"):
+        if covered[i]:
+            continue
+        near = ~covered & (np.abs(uv - uv[i]).max(axis=1) <= cover_px / 2)
+        c = np.round(uv[near].mean(axis=0))
+        centres.append((int(c[0]), int(c[1])))
+        covered |= np.abs(uv - c).max(axis=1) <= cover_px
+        covered[i] = True
+        if len(centres) >= max_crops:
+            break
+    return np.asarray(centres, np.int64).reshape(-1, 2)
+
+
+def crop_side_px(crop: int, image_w: int) -> int:
+    """Fine-crop side in frame pixels: ``crop`` at 1280 px wide, scaled with the width (even)."""
+    return max(2, 2 * round(crop * image_w / 1280.0 / 2))
+
+
+def point_regions(centres: npt.ArrayLike, side_px: int) -> npt.NDArray[np.int64]:
+    """Square windows (C, 4) x0, y0, x1, y1 (pixel edges) of side ``side_px`` (even) centred on
+    integer ``centres`` (C, 2)."""
+    c = np.asarray(centres, np.int64).reshape(-1, 2)
+    half = side_px // 2
+    return np.concatenate([c - half, c + half], axis=1).astype(np.int64)
+
+
+def extract_point_crops(
+    frame: Frame, centres: npt.ArrayLike, crop: int, context_factor: int
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
+    """Fine and context crops of ``frame`` (H, W, 3) uint8 at ``centres`` (C, 2): fine (C, crop,
+    crop, 3) from a window of :func:`crop_side_px` px, context (C, crop, crop, 3) from a window
+    ``context_factor``× larger (black beyond the image), and the fine windows (C, 4)."""
+    side = crop_side_px(crop, frame.shape[1])
+    fine_reg = point_regions(centres, side)
+    ctx_reg = point_regions(centres, side * context_factor)
+    fine = extract_crops(frame, fine_reg, (crop, crop))
+    ctx = extract_crops(frame, ctx_reg, (crop, crop))
+    return fine, ctx, fine_reg
+
+
+# --- decoding ------------------------------------------------------------------------------
+
+
+def nms_points(uv: npt.ArrayLike, score: npt.ArrayLike, group: npt.ArrayLike, radius: float) -> npt.NDArray[np.int64]:
+    """Indices kept by per-group greedy NMS: points (N, 2), scores (N,), groups (N,) — a point is
+    dropped when a higher-scored one of its group lies within ``radius``. Sorted by score."""
+    p = np.asarray(uv, np.float64).reshape(-1, 2)
+    s = np.asarray(score, np.float64).reshape(-1)
+    g = np.asarray(group).reshape(-1)
+    kept: list[int] = []
+    for i in np.argsort(-s, kind="stable"):
+        k = np.asarray(kept, np.int64)
+        if len(k) and bool(((g[k] == g[i]) & (np.hypot(*(p[k] - p[i]).T) <= radius)).any()):
+            continue
+        kept.append(int(i))
+    return np.asarray(kept, np.int64)
+
+
+def decode_crops(
+    heat: npt.ArrayLike,
+    offset: npt.ArrayLike,
+    regions: npt.ArrayLike,
+    crop: int,
+    config: LandmarkPointDecodeConfig,
+    image_w: int,
+) -> LandmarkDetections:
+    """One frame's refiner outputs → points in frame pixels.
+
+    heat: (C, G, n, n) peak-masked scores; offset: (C, 2, n, n) sub-cell offsets (cells, from
+    the cell's corner); regions: (C, 4) the fine windows (:func:`point_regions`); crop: the
+    network's crop side (the output stride is ``crop / n``). Peaks ≥ ``config.threshold`` farther
+    than ``interior_px`` from the crop edge, per-group NMS at ``nms_px`` across crops."""
+    hm = np.asarray(heat)
+    off = np.asarray(offset)
+    reg = np.asarray(regions, np.int64).reshape(-1, 4)
+    if hm.ndim != 4 or hm.shape[1] != len(LANDMARK_GROUPS) or hm.shape[2] != hm.shape[3]:
+        raise LandmarkPointError(f"decode_crops: heat must be (C, G={len(LANDMARK_GROUPS)}, n, n); got shape {hm.shape}")
+    if off.shape != (hm.shape[0], 2, *hm.shape[2:]):
+        raise LandmarkPointError(f"decode_crops: offset must be {(hm.shape[0], 2, *hm.shape[2:])}; got shape {off.shape}")
+    if len(reg) != hm.shape[0]:
+        raise LandmarkPointError(f"decode_crops: {hm.shape[0]} crops but {len(reg)} regions")
+    for name, a in (("heat", hm), ("offset", off)):
+        if not np.issubdtype(a.dtype, np.floating):
+            raise LandmarkPointError(f"decode_crops: {name} must be a float array, got dtype {a.dtype}")
+    px = image_w / 1280.0
+    n = hm.shape[2]
+    stride = crop / n
+    c, g, iy, ix = np.nonzero(hm >= config.threshold)
+    if len(c) == 0:
+        return LandmarkDetections.empty()
+    uc = (ix + off[c, 0, iy, ix]) * stride  # crop pixels
+    vc = (iy + off[c, 1, iy, ix]) * stride
+    margin = config.interior_px  # crop pixels are pixels at the 1280-px scale
+    inner = (uc >= margin) & (uc < crop - margin) & (vc >= margin) & (vc < crop - margin)
+    c, g, iy, ix, uc, vc = c[inner], g[inner], iy[inner], ix[inner], uc[inner], vc[inner]
+    side = (reg[c, 2] - reg[c, 0]).astype(np.float64)
+    u = reg[c, 0] + uc * side / crop
+    v = reg[c, 1] + vc * side / crop
+    score = hm[c, g, iy, ix].astype(np.float32)
+    groups = np.asarray(LANDMARK_GROUPS)[g]
+    uv = np.stack([u, v], axis=1)
+    keep = nms_points(uv, score, groups, config.nms_px * px)
+    return LandmarkDetections(uv[keep].astype(np.float32), np.clip(score[keep], 0, 1), groups[keep])
+
+
+def interior_mask(uv: npt.ArrayLike, regions: npt.ArrayLike, interior_px: float, px: float) -> npt.NDArray[np.bool_]:
+    """(N,) whether each point (N, 2) lies inside the interior of any window (C, 4)."""
+    p = np.asarray(uv, np.float64).reshape(-1, 2)
+    r = np.asarray(regions, np.float64).reshape(-1, 4)
+    if not len(p) or not len(r):
+        return np.zeros(len(p), bool)
+    m = interior_px * px
+    inside = (
+        (p[:, None, 0] >= r[None, :, 0] + m) & (p[:, None, 0] < r[None, :, 2] - m)
+        & (p[:, None, 1] >= r[None, :, 1] + m) & (p[:, None, 1] < r[None, :, 3] - m)
+    )
+    return np.asarray(inside.any(axis=1), bool)
+
+
+def merge_points(
+    first: LandmarkDetections,
+    refined: LandmarkDetections,
+    regions: npt.ArrayLike,
+    config: LandmarkPointDecodeConfig,
+    image_w: int,
+) -> LandmarkDetections:
+    """RinkNet's points ``first`` + the refiner's ``refined`` of one frame (see ``config.merge``),
+    sorted by score."""
+    px = image_w / 1280.0
+    if config.merge == "replace":
+        keep = ~interior_mask(first.uv, regions, config.interior_px, px)
+    else:
+        keep = np.ones(len(first), bool)
+        for i in np.flatnonzero(keep):
+            same = refined.group == first.group[i]
+            if same.any() and np.hypot(*(refined.uv[same] - first.uv[i]).T).min() <= config.merge_px * px:
+                keep[i] = False
+    idx = np.flatnonzero(keep)
+    uv = np.concatenate([first.uv[idx], refined.uv]).astype(np.float32)
+    sc = np.concatenate([first.score[idx], refined.score]).astype(np.float32)
+    gr = np.concatenate([first.group[idx], refined.group]) if len(uv) else np.zeros(0, dtype=str)
+    order = np.argsort(-sc, kind="stable")
+    return LandmarkDetections(uv[order], sc[order], gr[order])
+
+
+# --- model files and runtime ---------------------------------------------------------------
+
+
+def load_point_manifest(model_dir: str | Path | None = None) -> dict[str, Any]:
+    """Read ``landmarks.json`` from ``model_dir`` (default: the repository's ``models/``)."""
+    return load_manifest(model_dir, LANDMARK_POINT_MANIFEST, "landmark refiner",
+                         hint="; train it with `rinkflow train --stage landmarks` or pass landmark_points=False")
+
+
+def verified_point_path(model_dir: str | Path | None, name: str) -> Path:
+    """Path of landmark refiner file ``name`` after checking its sha256 against ``landmarks.json``."""
+    return verified_path(model_dir, name, LANDMARK_POINT_MANIFEST, "landmark refiner")
+
+
+PointOutputs = tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]
+
+
+class _OrtPoints:
+    def __init__(self, onnx_path: Path, num_threads: int | None) -> None:
+        self.session = ort_session(onnx_path, num_threads, label="landmark refiner model")
+        names = [i.name for i in self.session.get_inputs()]
+        if len(names) != 2:
+            raise ModelError(f"landmark refiner model file {onnx_path}: expected 2 inputs (fine, context), found {names}")
+        self.names = names
+
+    def __call__(self, fine: npt.NDArray[np.uint8], context: npt.NDArray[np.uint8]) -> PointOutputs:
+        heat, off = self.session.run(None, {self.names[0]: fine, self.names[1]: context})
+        return np.asarray(heat, np.float32), np.asarray(off, np.float32)
+
+
+class _TorchPoints:
+    def __init__(self, net: Any) -> None:
+        import torch
+
+        from tasks.detection.landmark_point_model import LandmarkPointExport
+
+        self.torch = torch
+        self.graph = LandmarkPointExport(net.eval()).eval()
+
+    def __call__(self, fine: npt.NDArray[np.uint8], context: npt.NDArray[np.uint8]) -> PointOutputs:
+        with self.torch.inference_mode():
+            heat, off = self.graph(self.torch.from_numpy(np.ascontiguousarray(fine)),
+                                   self.torch.from_numpy(np.ascontiguousarray(context)))
+        return heat.numpy().astype(np.float32), off.numpy().astype(np.float32)
+
+
+_CACHE: dict[tuple[str, int | None], tuple[_OrtPoints, dict[str, Any]]] = {}
+_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class FrameLandmarkInput:
+    """What the refiner needs of one frame besides its pixels.
+
+    Attributes:
+        first: RinkNet's landmark points (after the geometry pass, when it ran), frame pixels.
+        heat: (G, h, w) float RinkNet landmark heat before peak masking (or None).
+        reg: (2, h, w) float RinkNet sub-cell offsets (or None with ``heat``).
+        scale_xy: (sx, sy) RinkNet input size / frame size.
+        stride: RinkNet's output stride.
+        located: template landmarks projected by the geometry pass's camera (or None).
+    """
+
+    first: LandmarkDetections
+    heat: npt.NDArray[np.float32] | None = None
+    reg: npt.NDArray[np.float32] | None = None
+    scale_xy: tuple[float, float] = (1.0, 1.0)
+    stride: int = 4
+    located: LandmarkDetections | None = None
+
+    def __post_init__(self) -> None:
+        if (self.heat is None) != (self.reg is None):
+            raise LandmarkPointError("FrameLandmarkInput: give heat and reg together (or neither)")
+        if self.heat is not None and self.reg is not None and (
+            self.heat.ndim != 3 or self.heat.shape[0] != len(LANDMARK_GROUPS) or self.reg.shape != (2, *self.heat.shape[1:])
+        ):
+            raise LandmarkPointError(
+                f"FrameLandmarkInput: heat must be (G={len(LANDMARK_GROUPS)}, h, w) and reg (2, h, w); "
+                f"got {self.heat.shape} and {self.reg.shape}"
+            )
+        if len(self.scale_xy) != 2 or min(self.scale_xy) <= 0:
+            raise LandmarkPointError(f"FrameLandmarkInput: scale_xy must be (sx, sy) > 0, got {self.scale_xy}")
+        if self.stride < 1:
+            raise LandmarkPointError(f"FrameLandmarkInput: stride must be >= 1, got {self.stride}")
+
+
+class LandmarkPointRefiner:
+    """Runs the shipped landmark point refiner (``models/landmarks.*``) over frames.
+
+    Args:
+        model_dir: folder with ``landmarks.json`` and ``landmarks.onnx`` (default: ``models/``);
+            a missing or corrupt file raises :class:`ModelError` naming it.
+        num_threads: onnxruntime intra-op threads (default 1, as RinkNet).
+        config: decoding (:class:`LandmarkPointDecodeConfig`; default: the manifest's ``decode``).
+        net: an in-memory torch :class:`~tasks.detection.landmark_point_model.LandmarkPointNet`
+            (training, tests; skips the files).
+        max_batch: crops per runtime call.
+    """
+
+    def __init__(
+        self,
+        model_dir: str | Path | None = None,
+        num_threads: int | None = 1,
+        config: LandmarkPointDecodeConfig | None = None,
+        net: Any = None,
+        max_batch: int = 512,
+    ) -> None:
+        if max_batch < 1:
+            raise InvalidArgumentError("max_batch", max_batch, "an integer >= 1")
+        self.max_batch = max_batch
+        self.runner: _OrtPoints | _TorchPoints
+        manifest: dict[str, Any]
+        if net is not None:
+            self.runner = _TorchPoints(net)
+            arch = net.config.to_dict()
+            manifest = {}
+        else:
+            d = Path(model_dir) if model_dir is not None else MODELS_DIR
+            key = (str(d.resolve()), num_threads)
+            with _LOCK:
+                if key not in _CACHE:
+                    m = load_point_manifest(d)
+                    _CACHE[key] = (_OrtPoints(verified_point_path(d, LANDMARK_POINT_ONNX), num_threads), m)
+                self.runner, manifest = _CACHE[key]
+            arch = manifest["config"]
+        try:
+            self.crop = int(arch["crop"])
+            self.context_factor = int(arch["context_factor"])
+            n_groups = int(arch["n_groups"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"landmark refiner manifest config {arch!r}: missing or invalid key ({exc})") from exc
+        if n_groups != len(LANDMARK_GROUPS):
+            raise ModelError(f"landmark refiner has {n_groups} groups; expected {len(LANDMARK_GROUPS)} ({LANDMARK_GROUPS})")
+        self.config = config or LandmarkPointDecodeConfig(**manifest.get("decode", {}))
+
+    def centres(self, frame_wh: tuple[int, int], inp: FrameLandmarkInput) -> npt.NDArray[np.int64]:
+        """Crop centres (C, 2) of one frame from its candidates."""
+        cfg = self.config
+        parts_uv = [inp.first.uv.astype(np.float64)]
+        parts_s = [inp.first.score.astype(np.float64) + 1.0]  # RinkNet's points open crops first
+        if inp.heat is not None and inp.reg is not None:
+            uv, s = heat_candidates(inp.heat, inp.reg, inp.scale_xy, inp.stride, cfg.candidate_threshold)
+            parts_uv.append(uv)
+            parts_s.append(s.astype(np.float64))
+        if cfg.use_located and inp.located is not None and len(inp.located):
+            parts_uv.append(inp.located.uv.astype(np.float64))
+            parts_s.append(np.zeros(len(inp.located)))
+        px = frame_wh[0] / 1280.0
+        return crop_centres(np.concatenate(parts_uv), np.concatenate(parts_s), frame_wh, cfg.cover_px * px, cfg.max_crops)
+
+    def predict(self, fine: npt.NDArray[np.uint8], context: npt.NDArray[np.uint8]) -> PointOutputs:
+        """Crops (N, c, c, 3) uint8 twice → heat (N, G, n, n), offset (N, 2, n, n), ``max_batch`` at a time."""
+        c = self.crop
+        for name, a in (("fine", fine), ("context", context)):
+            if a.ndim != 4 or a.shape[1:] != (c, c, 3) or a.dtype != np.uint8:
+                raise LandmarkPointError(f"landmark refiner {name} crops must be (N, {c}, {c}, 3) uint8; got {a.shape} {a.dtype}")
+        if len(fine) != len(context):
+            raise LandmarkPointError(f"landmark refiner: {len(fine)} fine crops but {len(context)} context crops")
+        if len(fine) == 0:
+            n = c // 2
+            return np.zeros((0, len(LANDMARK_GROUPS), n, n), np.float32), np.zeros((0, 2, n, n), np.float32)
+        hs, os_ = [], []
+        for b0 in range(0, len(fine), self.max_batch):
+            h, o = self.runner(np.ascontiguousarray(fine[b0 : b0 + self.max_batch]),
+                               np.ascontiguousarray(context[b0 : b0 + self.max_batch]))
+            hs.append(h)
+            os_.append(o)
+        return np.concatenate(hs), np.concatenate(os_)
+
+    def refine(self, frames: Sequence[Frame], inputs: Sequence[FrameLandmarkInput]) -> list[LandmarkDetections]:
+        """Refined landmark points of each frame; all crops of ``frames`` go through one runtime
+        call (``max_batch`` permitting). ``frames``: the full-resolution images."""
+        if len(frames) != len(inputs):
+            raise LandmarkPointError(f"refine: {len(frames)} frames but {len(inputs)} landmark inputs")
+        fines, ctxs, regs = [], [], []
+        for f, inp in zip(frames, inputs, strict=True):
+            if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8:
+                raise LandmarkPointError(f"refine: frames must be (H, W, 3) uint8; got {f.shape} {f.dtype}")
+            cen = self.centres((f.shape[1], f.shape[0]), inp)
+            fi, cx, rg = extract_point_crops(f, cen, self.crop, self.context_factor)
+            fines.append(fi)
+            ctxs.append(cx)
+            regs.append(rg)
+        heat, off = self.predict(np.concatenate(fines), np.concatenate(ctxs))
+        out = []
+        s = 0
+        for f, inp, rg in zip(frames, inputs, regs, strict=True):
+            e = s + len(rg)
+            W = f.shape[1]
+            refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, self.config, W)
+            out.append(merge_points(inp.first, refined, rg, self.config, W))
+            s = e
+        return out

@@ -1,0 +1,291 @@
+"""The landmark point refiner: candidates and crops, target encoding, decoding of fine heatmaps,
+merging with RinkNet's points, model files and the wiring into RinkNetDetector."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tasks.detection.landmark_point import (
+    LANDMARK_POINT_MANIFEST,
+    LANDMARK_POINT_ONNX,
+    FrameLandmarkInput,
+    LandmarkPointDecodeConfig,
+    LandmarkPointError,
+    LandmarkPointRefiner,
+    crop_centres,
+    crop_side_px,
+    decode_crops,
+    extract_point_crops,
+    heat_candidates,
+    merge_points,
+    nms_points,
+)
+from tasks.detection.landmark_point_model import (
+    LandmarkPointConfig,
+    LandmarkPointNet,
+    encode_point_targets,
+)
+from tasks.detection.types import LandmarkDetections
+from tasks.errors import InvalidArgumentError, ModelError
+from tasks.rink import LANDMARK_GROUPS
+
+G = len(LANDMARK_GROUPS)
+SPOT = LANDMARK_GROUPS.index("faceoff_spot")
+CIRCLE = LANDMARK_GROUPS.index("circle_point")
+TINY = LandmarkPointConfig(crop=32, widths=(8, 8, 8, 8))
+
+
+def _tiny_net(seed: int = 0) -> LandmarkPointNet:
+    import torch
+
+    torch.manual_seed(seed)
+    return LandmarkPointNet(TINY).eval()
+
+
+def test_crop_centres_cover_clustered_candidates_with_few_crops_and_drop_those_outside_the_image() -> None:
+    cand = np.array([[100.0, 100.0], [104.0, 98.0], [110.0, 105.0], [300.0, 200.0], [-5.0, 10.0], [50.0, 900.0]])
+    score = np.array([0.9, 0.5, 0.4, 0.8, 1.0, 1.0])
+    c = crop_centres(cand, score, (1280, 720), cover_px=20.0, max_crops=10)
+    assert c.dtype == np.int64 and c.shape == (2, 2)
+    # the first crop opens at the best candidate, centred on the mean of its close neighbours
+    np.testing.assert_array_equal(c[0], np.round(cand[:3].mean(axis=0)))
+    np.testing.assert_array_equal(c[1], [300, 200])
+    inside = cand[:4]
+    assert all((np.abs(inside[i] - c).max(axis=1) <= 20.0).any() for i in range(4))
+    assert len(crop_centres(cand, score, (1280, 720), 20.0, max_crops=1)) == 1
+    assert crop_centres(np.zeros((0, 2)), np.zeros(0), (1280, 720), 20.0, 4).shape == (0, 2)
+    with pytest.raises(LandmarkPointError, match="3 candidates but 2 scores"):
+        crop_centres(cand[:3], score[:2], (1280, 720), 20.0, 4)
+
+
+def test_fine_and_context_crops_share_their_centre_and_scale_with_the_frame_width() -> None:
+    frame = np.zeros((720, 1280, 3), np.uint8)
+    frame[:, :, 1] = (np.arange(1280) % 256).astype(np.uint8)[None, :]  # green = column index mod 256
+    frame[:, :, 2] = (np.arange(720) % 256).astype(np.uint8)[:, None]  # red = row index mod 256
+    fine, ctx, reg = extract_point_crops(frame, np.array([[200, 100]]), crop=64, context_factor=4)
+    assert fine.shape == ctx.shape == (1, 64, 64, 3)
+    np.testing.assert_array_equal(reg, [[168, 68, 232, 132]])
+    np.testing.assert_array_equal(fine[0, 0, :, 1], np.arange(168, 232))  # 1:1 at 1280 px wide
+    np.testing.assert_array_equal(fine[0, :, 0, 2], np.arange(68, 132))
+    # context: 256 px around the same centre shrunk 4×: its middle quarter is the fine window
+    assert abs(int(ctx[0, 32, 32, 1]) - 200) <= 2 and abs(int(ctx[0, 32, 32, 2]) - 100) <= 2
+    assert (ctx[0, :7] == 0).all()  # rows above the image (100 − 128 < 0) are black
+    assert crop_side_px(64, 1920) == 96 and crop_side_px(64, 1280) == 64 and crop_side_px(64, 640) == 32
+
+
+def test_heat_candidates_are_the_decoded_positions_of_cells_above_the_threshold() -> None:
+    heat = np.zeros((G, 10, 20), np.float32)
+    reg = np.full((2, 10, 20), 0.5, np.float32)
+    heat[SPOT, 3, 4] = 0.6
+    heat[CIRCLE, 3, 4] = 0.2  # same cell, another group: one candidate with the higher heat
+    heat[CIRCLE, 7, 10] = 0.1  # below the threshold
+    reg[:, 3, 4] = (0.25, 0.75)
+    uv, s = heat_candidates(heat, reg, (0.5, 0.5), 4, 0.15)
+    np.testing.assert_allclose(uv, [[(4.25) * 8, (3.75) * 8]])
+    np.testing.assert_allclose(s, [0.6])
+    with pytest.raises(LandmarkPointError, match=r"\(G, h, w\)"):
+        heat_candidates(heat[0], reg, (1, 1), 4, 0.1)
+    with pytest.raises(LandmarkPointError, match="float"):
+        heat_candidates(heat.astype(np.int32), reg, (1, 1), 4, 0.1)
+
+
+def test_two_landmarks_4_px_apart_get_separate_target_peaks_and_their_own_offsets() -> None:
+    cfg = LandmarkPointConfig()
+    t = encode_point_targets([[20.3, 30.6], [24.3, 30.6]], [CIRCLE, CIRCLE], [[50.0, 50.0]], [SPOT], cfg)
+    h = t["heat"][CIRCLE]
+    assert h.shape == (32, 32) and h[15, 10] == 1.0 and h[15, 12] == 1.0
+    assert h[15, 11] < 0.7  # a valley between the two peaks
+    np.testing.assert_allclose(t["offset"][:, 15, 10], [20.3 / 2 - 10, 30.6 / 2 - 15], atol=1e-5)
+    np.testing.assert_allclose(t["offset"][:, 15, 12], [24.3 / 2 - 12, 30.6 / 2 - 15], atol=1e-5)
+    assert t["mask"][15, 9:14].all()
+    assert t["weight"][SPOT, 25, 25] == 0.0 and t["weight"][SPOT, 5, 5] == 1.0  # hidden landmark: don't care
+    assert t["heat"][SPOT].max() == 0.0
+
+
+def _two_peak_outputs() -> tuple[np.ndarray, np.ndarray]:
+    heat = np.zeros((1, G, 32, 32), np.float32)
+    off = np.zeros((1, 2, 32, 32), np.float32)
+    heat[0, CIRCLE, 15, 10] = 0.9
+    heat[0, CIRCLE, 15, 12] = 0.8
+    off[0, :, 15, 10] = (0.15, 0.3)
+    off[0, :, 15, 12] = (0.15, 0.3)
+    heat[0, SPOT, 0, 0] = 0.95  # at the crop's edge: not decoded
+    heat[0, SPOT, 20, 20] = 0.1  # below the threshold
+    return heat, off
+
+
+def test_a_fine_heatmap_with_two_close_peaks_decodes_into_two_points_in_frame_pixels() -> None:
+    heat, off = _two_peak_outputs()
+    reg = np.array([[100, 200, 164, 264]])
+    d = decode_crops(heat, off, reg, 64, LandmarkPointDecodeConfig(), 1280)
+    assert len(d) == 2 and list(d.group) == ["circle_point"] * 2 and (d.name == "").all()
+    np.testing.assert_allclose(d.uv, [[100 + 20.3, 200 + 30.6], [100 + 24.3, 200 + 30.6]], atol=1e-4)
+    np.testing.assert_allclose(d.score, [0.9, 0.8])
+    # at 1920 px wide the same crop covers a 1.5× larger window
+    d2 = decode_crops(heat, off, np.array([[100, 200, 196, 296]]), 64, LandmarkPointDecodeConfig(), 1920)
+    np.testing.assert_allclose(d2.uv[0], [100 + 20.3 * 1.5, 200 + 30.6 * 1.5], atol=1e-4)
+
+
+def test_overlapping_crops_report_a_landmark_once_and_nms_keeps_the_best_of_a_group() -> None:
+    heat, off = _two_peak_outputs()
+    # a second crop shifted by 8 px sees the same two points 4 cells to the left
+    h2 = np.zeros_like(heat)
+    o2 = np.zeros_like(off)
+    h2[0, CIRCLE, 15, 6], h2[0, CIRCLE, 15, 8] = 0.7, 0.85
+    o2[0, :, 15, 6] = o2[0, :, 15, 8] = (0.15, 0.3)
+    d = decode_crops(np.concatenate([heat, h2]), np.concatenate([off, o2]),
+                     np.array([[100, 200, 164, 264], [108, 200, 172, 264]]), 64, LandmarkPointDecodeConfig(), 1280)
+    assert len(d) == 2
+    np.testing.assert_allclose(np.sort(d.score), [0.85, 0.9])
+    keep = nms_points([[0, 0], [1, 0], [1, 0]], [0.5, 0.9, 0.7], ["a", "a", "b"], 2.0)
+    np.testing.assert_array_equal(keep, [1, 2])
+
+
+def test_decoding_rejects_maps_of_the_wrong_shape_or_dtype() -> None:
+    heat, off = _two_peak_outputs()
+    reg = np.array([[0, 0, 64, 64]])
+    cfg = LandmarkPointDecodeConfig()
+    with pytest.raises(LandmarkPointError, match=r"heat must be \(C, G=9, n, n\)"):
+        decode_crops(heat[:, :3], off, reg, 64, cfg, 1280)
+    with pytest.raises(LandmarkPointError, match="offset must be"):
+        decode_crops(heat, off[:, :1], reg, 64, cfg, 1280)
+    with pytest.raises(LandmarkPointError, match="1 crops but 2 regions"):
+        decode_crops(heat, off, np.zeros((2, 4), np.int64), 64, cfg, 1280)
+    with pytest.raises(LandmarkPointError, match="float"):
+        decode_crops(heat.astype(np.int64), off, reg, 64, cfg, 1280)
+    with pytest.raises(InvalidArgumentError, match="merge"):
+        LandmarkPointDecodeConfig(merge="average")
+    with pytest.raises(LandmarkPointError, match="heat and reg together"):
+        FrameLandmarkInput(LandmarkDetections.empty(), heat=np.zeros((G, 4, 4), np.float32))
+
+
+def test_inside_the_crops_the_refiners_points_replace_rinknets_and_outside_they_stay() -> None:
+    first = LandmarkDetections(np.array([[120.0, 230.0], [500.0, 500.0]], np.float32), np.array([0.9, 0.6], np.float32),
+                               np.array(["circle_point", "faceoff_spot"]))
+    refined = LandmarkDetections(np.array([[120.3, 230.6], [124.3, 230.6]], np.float32), np.array([0.9, 0.8], np.float32),
+                                 np.array(["circle_point", "circle_point"]))
+    reg = np.array([[100, 200, 164, 264]])
+    m = merge_points(first, refined, reg, LandmarkPointDecodeConfig(), 1280)
+    assert len(m) == 3
+    np.testing.assert_allclose(np.sort(m.uv[:, 0]), [120.3, 124.3, 500.0], atol=1e-4)
+    # union: RinkNet's point stays unless a refiner point of its group lies within merge_px
+    far = LandmarkDetections(np.array([[140.0, 250.0]], np.float32), np.array([0.5], np.float32), np.array(["circle_point"]))
+    u = merge_points(first, far, reg, LandmarkPointDecodeConfig(merge="union"), 1280)
+    assert len(u) == 3
+    u2 = merge_points(first, refined, reg, LandmarkPointDecodeConfig(merge="union"), 1280)
+    assert len(u2) == 3 and 120.0 not in u2.uv[:, 0].tolist()
+
+
+def test_a_frame_without_candidates_gives_an_empty_result_and_no_crops() -> None:
+    ref = LandmarkPointRefiner(net=_tiny_net())
+    frame = np.zeros((180, 320, 3), np.uint8)
+    out = ref.refine([frame], [FrameLandmarkInput(LandmarkDetections.empty())])
+    assert len(out) == 1 and len(out[0]) == 0
+    assert len(ref.centres((320, 180), FrameLandmarkInput(LandmarkDetections.empty()))) == 0
+    heat, off = ref.predict(np.zeros((0, 32, 32, 3), np.uint8), np.zeros((0, 32, 32, 3), np.uint8))
+    assert heat.shape == (0, G, 16, 16) and off.shape == (0, 2, 16, 16)
+    with pytest.raises(LandmarkPointError, match=r"\(N, 32, 32, 3\) uint8"):
+        ref.predict(np.zeros((1, 64, 64, 3), np.uint8), np.zeros((1, 64, 64, 3), np.uint8))
+    with pytest.raises(LandmarkPointError, match="2 frames but 1"):
+        ref.refine([frame, frame], [FrameLandmarkInput(LandmarkDetections.empty())])
+
+
+def test_a_few_training_steps_run_and_the_exported_onnx_graph_matches_torch(tmp_path: Path) -> None:
+    from tasks.detection.training import (
+        LandmarkPointData,
+        LandmarkPointTrainConfig,
+        save_landmark_points,
+        train_landmark_points,
+    )
+
+    rng = np.random.default_rng(0)
+    n = 6
+    data = LandmarkPointData(
+        rng.integers(0, 255, (n, 32, 32, 3), dtype=np.uint8), rng.integers(0, 255, (n, 32, 32, 3), dtype=np.uint8),
+        np.array([[10.0, 12.0], [14.0, 12.0], [20.0, 5.0]], np.float32), np.array([CIRCLE, CIRCLE, SPOT]),
+        np.array([2, 1, 0, 0, 0, 0]), np.zeros((0, 2), np.float32), np.zeros(0, np.int64), np.zeros(n, np.int64),
+        np.array([0, 1, 2, 0, 1, 2]), np.zeros(n, np.int64),
+    )
+    net, log = train_landmark_points(data, LandmarkPointTrainConfig(steps=2, batch_size=4, log_every=1), net=LandmarkPointNet(TINY))
+    assert log["steps_done"] == 2 and all(np.isfinite(h["hm"]) for h in log["history"])
+    m = save_landmark_points(net, tmp_path, {"decode": {"threshold": 0.3}})
+    assert set(m["sha256"]) == {"landmarks.safetensors", "landmarks.onnx"}
+    ort = LandmarkPointRefiner(tmp_path)
+    torch_ref = LandmarkPointRefiner(net=net)
+    h1, o1 = ort.predict(data.fine[:3], data.context[:3])
+    h2, o2 = torch_ref.predict(data.fine[:3], data.context[:3])
+    np.testing.assert_allclose(h1, h2, atol=1e-4)
+    np.testing.assert_allclose(o1, o2, atol=1e-4)
+    # a corrupt graph file is caught by its checksum, naming the file
+    (tmp_path / LANDMARK_POINT_ONNX).write_bytes(b"not a model")
+    with pytest.raises(ModelError, match=r"landmarks\.onnx.*sha256"):
+        LandmarkPointRefiner(tmp_path, num_threads=2)
+
+
+def test_missing_or_corrupt_landmark_refiner_files_raise_model_error_naming_the_file(tmp_path: Path) -> None:
+    from tasks.detection.rinknet import RinkNetDetector
+
+    with pytest.raises(ModelError, match=r"landmarks\.json.*not found.*--stage landmarks"):
+        LandmarkPointRefiner(tmp_path)
+    (tmp_path / LANDMARK_POINT_MANIFEST).write_text("{broken")
+    with pytest.raises(ModelError, match=r"landmarks\.json: invalid JSON"):
+        LandmarkPointRefiner(tmp_path)
+    (tmp_path / LANDMARK_POINT_MANIFEST).write_text(json.dumps({"config": TINY.to_dict(), "sha256": {LANDMARK_POINT_ONNX: "0" * 64}}))
+    with pytest.raises(ModelError, match=r"landmarks\.onnx not found"):
+        LandmarkPointRefiner(tmp_path)
+    with pytest.raises(ModelError, match=r"landmarks\.onnx not found"):
+        RinkNetDetector(refine=False, landmark_points=True, landmark_points_dir=tmp_path)
+
+
+def test_the_detector_with_the_refiner_returns_valid_points_on_a_rendered_frame() -> None:
+    from tasks.detection.rinknet import RinkNetDetector
+    from tasks.synth.clip import PreparedClip
+    from tasks.synth.config import randomize
+
+    cfg = randomize(11, scenario="game", n_frames=4, camera="fixed", width=640, height=360)
+    img, _ = PreparedClip(cfg).render(0, cfg.jpeg_quality)
+    det = RinkNetDetector(refine=False, landmark_points=False)
+    det.landmark_points = LandmarkPointRefiner(net=_tiny_net())
+    lms = det.detect_landmarks([img])[0]
+    assert lms.uv.dtype == np.float32 and ((lms.score >= 0) & (lms.score <= 1)).all()
+    assert (lms.name == "").all() and set(lms.group) <= set(LANDMARK_GROUPS)
+
+
+def test_the_refiner_is_off_by_default_so_the_detector_needs_no_landmark_model() -> None:
+    from tasks.detection.rinknet import RinkNetDetector
+
+    assert RinkNetDetector(refine=False).landmark_points is None
+
+
+#: a trained landmark point refiner: models/ when it holds one, or the folder named by
+#: RINKFLOW_TEST_LANDMARK_POINTS_DIR (e.g. the --out of `rinkflow train --stage landmarks`)
+TRAINED_DIR = Path(os.environ.get("RINKFLOW_TEST_LANDMARK_POINTS_DIR") or Path(__file__).resolve().parents[2] / "models")
+
+
+@pytest.mark.skipif(
+    not (TRAINED_DIR / LANDMARK_POINT_MANIFEST).is_file(),
+    reason=f"no trained landmark point refiner in {TRAINED_DIR} (rinkflow train --stage landmarks)",
+)
+def test_a_trained_refiner_finds_more_landmarks_within_3_px_than_rinknet_alone() -> None:
+    from tasks.detection.metrics import landmark_scores
+    from tasks.detection.rinknet import RinkNetDetector
+    from tasks.detection.training import truth_labels
+    from tasks.synth.clip import PreparedClip
+    from tasks.synth.config import randomize
+
+    cfg = randomize(100_123, scenario="game", n_frames=2, camera="fixed")
+    img, ft = PreparedClip(cfg).render(0, cfg.jpeg_quality)
+    *_, pts, grp = truth_labels(ft, 1.0, 1.0)
+    truth = [(pts, [LANDMARK_GROUPS[g] for g in grp])]
+    on = RinkNetDetector(refine=False, landmark_points=True, landmark_points_dir=TRAINED_DIR)
+    assert on.landmark_points is not None
+    off = RinkNetDetector(refine=False, landmark_points=False)
+    r_on = landmark_scores(on.detect_landmarks([img]), truth, 3.0)
+    r_off = landmark_scores(off.detect_landmarks([img.copy()]), truth, 3.0)
+    assert r_on["n_true"] >= 20
+    assert r_on["recall"] >= r_off["recall"] + 0.05 and r_on["recall"] >= 0.85
