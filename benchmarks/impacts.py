@@ -66,6 +66,13 @@ def prepare(seed: int, cam: str, cache: Path, prep: Path, n_frames: int = 450,
     ``benchmarks.velocity_pipeline:pipeline_source``, the chain from pixels; needs ``video``).
     """
     tag = "" if source == "truth-boxes" else "_" + hashlib.sha1(source.encode()).hexdigest()[:8]
+    fn_obj = None
+    if source != "truth-boxes":
+        mod, _, fn = source.partition(":")
+        fn_obj = getattr(importlib.import_module(mod), fn)
+        # a source whose output follows the current code (e.g. retrack_source) names that code's hash
+        if callable(getattr(fn_obj, "cache_tag", None)):
+            tag += "_" + str(fn_obj.cache_tag())
     path = prep / f"game_{cam}_s{seed}_{n_frames}{tag}.pkl"
     if path.exists():
         with path.open("rb") as fh:
@@ -78,8 +85,8 @@ def prepare(seed: int, cam: str, cache: Path, prep: Path, n_frames: int = 450,
     if source == "truth-boxes":
         inp = truth_boxes_source(tdir, None, rng)
     else:
-        mod, _, fn = source.partition(":")
-        inp = getattr(importlib.import_module(mod), fn)(tdir, vid, rng)
+        assert fn_obj is not None
+        inp = fn_obj(tdir, vid, rng)
     vel = run_estimators(inp, FPS, DEFAULT_METHOD)["kalman-ca (default)"]
     out = {"clip": cfg.clip_id, "tracks": inp.tracks, "H": inp.H, "vel": vel,
            "impacts": truth.impacts, "rink": truth.meta["rink"],
@@ -267,6 +274,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default, no impulse-ratio / miss filter": {"H": "H", "min_impulse_ratio": 0.0, "max_miss_distance_m": None},
     "default, no H (box bottoms)": {},
     "default with a least-squares pre-impact line": {"H": "H", "pre_loss": "linear"},
+    "round-3 default": {"H": "H", "interpolated_rows": "all", "boards_stop_candidates": False},
+    "default with pair stop candidates": {"H": "H", "stop_candidates": True},
+    "default without boards stop candidates": {"H": "H", "boards_stop_candidates": False},
+    "default with refine up to 20 frames": {"H": "H", "refine_max_frames": 20},
+    "default with a forward CA Kalman pre-impact": {"H": "H", "pre_method": "forward"},
+    "default with interpolated rows in the fits": {"H": "H", "interpolated_rows": "all"},
+    "default with refine up to 20 frames and no boards stop candidates": {"H": "H", "refine_max_frames": 20,
+                                                                           "boards_stop_candidates": False},
+    "default with refine up to 15 frames": {"H": "H", "refine_max_frames": 15},
 }
 
 

@@ -26,6 +26,7 @@ Run:  .venv/bin/python benchmarks/velocity.py --video --source benchmarks.veloci
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -85,15 +86,21 @@ def _cache_dir() -> Path | None:
 
 
 def _run_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame, np.ndarray, np.ndarray, tuple[int, int]]:
-    """:func:`_compute_chain`, kept on disk under :func:`_cache_dir` by :func:`chain_key`."""
+    """:func:`_compute_chain`, kept on disk under :func:`_cache_dir` by :func:`chain_key`.
+
+    An entry holds ``tracks.parquet``, ``H.npy``, ``rmse.npy``, ``meta.json`` and (entries
+    written since issue 6 round 4) ``chunks.npz``: the chunk stage's arrays (per-frame
+    detections, features, measured homographies, inter-frame motion), what stabilize +
+    track_game consume, so :func:`retrack_source` re-runs only those."""
     root = _cache_dir()
     if root is None:
-        return _compute_chain(video, detector)
+        tracks, H, rmse, wh, _ = _compute_chain(video, detector)
+        return tracks, H, rmse, wh
     d = root / f"{video.stem}.{detector}.{chain_key(video, detector)}"
     if (d / "done").exists():
         wh = json.loads((d / "meta.json").read_text())["image_wh"]
         return pd.read_parquet(d / "tracks.parquet"), np.load(d / "H.npy"), np.load(d / "rmse.npy"), (wh[0], wh[1])
-    tracks, H, rmse, wh = _compute_chain(video, detector)
+    tracks, H, rmse, wh, arrays = _compute_chain(video, detector)
     tmp = d.with_name(d.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -102,15 +109,21 @@ def _run_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame, np
     t.to_parquet(tmp / "tracks.parquet", index=False)
     np.save(tmp / "H.npy", H)
     np.save(tmp / "rmse.npy", rmse)
-    (tmp / "meta.json").write_text(json.dumps({"video": str(video), "detector": detector, "image_wh": list(wh)}))
+    np.savez_compressed(tmp / "chunks.npz", **arrays)  # type: ignore[arg-type]
+    from tasks.video import probe_video
+
+    (tmp / "meta.json").write_text(json.dumps({"video": str(video), "detector": detector, "image_wh": list(wh),
+                                               "fps": probe_video(video).fps}))
     (tmp / "done").write_text("")
     shutil.rmtree(d, ignore_errors=True)
     tmp.rename(d)
     return tracks, H, rmse, wh
 
 
-def _compute_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame, np.ndarray, np.ndarray, tuple[int, int]]:
-    """Tracks table, H (F, 3, 3), reproj_rmse_m (F,), (W, H) from pixels, one chunk per clip."""
+def _compute_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame, np.ndarray, np.ndarray,
+                                                                     tuple[int, int], dict[str, np.ndarray]]:
+    """Tracks table, H (F, 3, 3), reproj_rmse_m (F,), (W, H) from pixels, one chunk per clip,
+    and the chunk arrays they came from."""
     from flows import stages
     from flows.store import ChunkCache
     from tasks.config import ChunkConfig, PipelineConfig
@@ -133,16 +146,25 @@ def _compute_chain(video: Path, detector: str = "default") -> tuple[pd.DataFrame
         arrays = stages.load_chunks(paths)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    tracks, H, rmse = _track_from_chunks(arrays, (info.width, info.height), info.fps)
+    return tracks, H, rmse, (info.width, info.height), arrays
+
+
+def _track_from_chunks(arrays: dict[str, np.ndarray], wh: tuple[int, int], fps: float,
+                       **track_kw: Any) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
+    """stabilize + track_game (the current tree's code, ``track_kw`` passed on) on one clip's
+    chunk arrays."""
+    from flows import stages
+
     stabilize, track_game = stages.resolve_stage("stabilize"), stages.resolve_stage("track_game")
     if stabilize is None or track_game is None:
         raise PipelineSourceError(f"stages stabilize/track_game: expected available, got {stages.stage_availability()}")
-    series = stabilize(stages.measured_from_chunks(arrays), stages.interframe_from_chunks(arrays),
-                       image_wh=(info.width, info.height))
+    series = stabilize(stages.measured_from_chunks(arrays), stages.interframe_from_chunks(arrays), image_wh=wh)
     dets, feats = stages.detections_from_chunks(arrays)
-    tracks = track_game(dets, feats if any(f.shape[1] for f in feats) else None, series.H, info.fps)
+    tracks = track_game(dets, feats if any(f.shape[1] for f in feats) else None, series.H, fps, **track_kw)
     H = np.asarray(series.H, float)
     rmse = np.asarray(series.reproj_rmse_m, float) if series.reproj_rmse_m is not None else np.full(len(H), np.nan)
-    return tracks, H, rmse, (info.width, info.height)
+    return tracks, H, rmse
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -245,6 +267,69 @@ def cached_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
     if video is None:
         raise PipelineSourceError("video: expected the clip's mp4 path (run velocity.py with --video), got None")
     return _identify(truth_dir, *_latest_cached(Path(video), detector))
+
+
+def _latest_chunks(video: Path, detector: str) -> Path | None:
+    """The newest finished chain-cache entry for this clip that kept its chunk arrays."""
+    root = _cache_dir() or CHAIN_CACHE
+    found = sorted((d for d in root.glob(f"{video.stem}.{detector}.*") if (d / "done").exists()
+                    and (d / "chunks.npz").exists()), key=lambda d: d.stat().st_mtime)
+    return found[-1] if found else None
+
+
+#: code :func:`retrack_source` re-runs on cached detections (its outputs change with these)
+RETRACK_SOURCES = ("tasks/tracking", "tasks/homography", "flows/stages.py")
+
+
+@functools.lru_cache(maxsize=1)
+def retrack_tag() -> str:
+    """Hash of :data:`RETRACK_SOURCES` (benchmarks/impacts.py keys its prepared clips by it),
+    taken once per process (at its first call, right after import), so files edited while a
+    long run goes on do not relabel what the already imported code computes."""
+    h = hashlib.sha1()
+    for rel in RETRACK_SOURCES:
+        p = ROOT / rel
+        files = sorted(q for q in p.rglob("*.py") if "__pycache__" not in q.parts) if p.is_dir() else [p]
+        for q in files:
+            h.update(str(q.relative_to(ROOT)).encode())
+            h.update(q.read_bytes())
+    return h.hexdigest()[:8]
+
+
+def retrack_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                   detector: str = "default", **track_kw: Any) -> ClipInput:
+    """From pixels, but detection / landmarks / features come from the newest cached chain entry
+    with ``chunks.npz`` (whatever code produced it); stabilize + ``track_game`` run on the current
+    tree, so tracker changes cost seconds. Without such an entry the whole chain runs once
+    (:func:`pipeline_source`, which writes it)."""
+    if video is None:
+        raise PipelineSourceError("video: expected the clip's mp4 path (run with --video), got None")
+    d = _latest_chunks(Path(video), detector)
+    if d is None:
+        _run_chain(Path(video), detector)
+        d = _latest_chunks(Path(video), detector)
+        if d is None:
+            raise PipelineSourceError(f"chain cache {_cache_dir()}: expected chunks.npz for {Path(video).stem} "
+                                      "after running the chain (RINKFLOW_CHAIN_CACHE=off keeps nothing)")
+    meta = json.loads((d / "meta.json").read_text())
+    with np.load(d / "chunks.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    wh = (int(meta["image_wh"][0]), int(meta["image_wh"][1]))
+    tracks, H, rmse = _track_from_chunks(arrays, wh, float(meta.get("fps", 30.0)), **track_kw)
+    return _identify(truth_dir, tracks, H, rmse, wh)
+
+
+def retrack_nolink_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                          detector: str = "default") -> ClipInput:
+    """:func:`retrack_source` with the merge-gap linking of ``track_game``'s offline splitting
+    off (``SplitConfig(merge_link_frames=0)``): the tracker before issue 6 round 4."""
+    from tasks.tracking.splitting import SplitConfig
+
+    return retrack_source(truth_dir, video, rng, detector, split=SplitConfig(merge_link_frames=0))
+
+
+retrack_source.cache_tag = retrack_tag  # type: ignore[attr-defined]
+retrack_nolink_source.cache_tag = retrack_tag  # type: ignore[attr-defined]
 
 
 def pipeline_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,

@@ -117,6 +117,18 @@ class ImpactConfig:
     behind an acceleration into the hit, systematic foot-point error); added in quadrature
     to the closing-velocity and speed intervals (0.6: 95 % coverage on the tuning seeds;
     the white-noise variance alone covered 38 %).
+    ``interpolated_rows``: tracks rows flagged ``interpolated`` (gaps ``track_game`` bridged,
+    e.g. a player hidden behind the opponent at contact) feed the candidate search only
+    (``search``, default: their positions are a straight line, not a measurement, so the
+    pre-impact fit and the impulse windows skip them; tuning seeds from pixels: closing MAE
+    0.62 / 0.57 m/s player–player / boards vs 0.68 / 0.66 with ``all``) or everything (``all``).
+    ``stop_candidates``: also propose a player–player contact where a track stops beside an
+    approaching opponent (:func:`disappearance_candidates`; off by default: on the tuning
+    seeds from pixels it found no scripted impact the distance rule missed and cost 0.03
+    precision). ``boards_stop_candidates``: propose a boards contact where a track stops
+    while moving into the boards close enough to reach them within ``refine_max_frames``
+    (see :func:`boards_contact_candidates`; on by default: tuning seeds from pixels, recall
+    0.51 → 0.55 for precision 0.60 → 0.57; docs/benchmarks/impacts.md, round 4).
     ``pre_loss``: loss of the pre-impact line fit (``huber``, default: occluded or
     mid-stride boxes pull the slope less; ``linear``: least squares; see
     :func:`pre_impact_velocity`).
@@ -159,8 +171,13 @@ class ImpactConfig:
     model_sd_mps: float = 0.6
     pre_loss: str = "huber"
     post_window_frames: int = 12
+    interpolated_rows: str = "search"
+    stop_candidates: bool = False
+    boards_stop_candidates: bool = True
 
     def __post_init__(self) -> None:
+        if self.interpolated_rows not in ("search", "all"):
+            raise VelocityArgumentError("interpolated_rows", self.interpolated_rows, "search, all")
         if not isinstance(self.pre_window_frames, int) or self.pre_window_frames < 2:
             raise VelocityArgumentError("pre_window_frames", self.pre_window_frames, "an integer ≥ 2")
         if self.pre_order not in (1, 2):
@@ -436,10 +453,73 @@ def player_contact_candidates(
     return sorted(out, key=lambda r: (r[0], str(r[2]), str(r[3])))
 
 
+def disappearance_candidates(
+    velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, boxes: pd.DataFrame | None = None,
+) -> list[tuple[int, int, Any, Any]]:
+    """(contact frame, first frame, track_a, track_b) where a player's track stops — it ends,
+    or its next measured row (``interpolated`` rows do not count) is more than
+    ``merge_gap_frames`` + 1 frames later — within
+    ``overlap_distance_m`` of an opponent closing on it at ≥ ``min_closing_mps`` (with
+    ``boxes``: and their boxes overlap, IoU ≥ ``overlap_iou``). In single-camera video a
+    contact merges the two players' boxes, so the occluded player's track often stops right
+    at it; the stop is the contact evidence the distance rule of
+    :func:`player_contact_candidates` misses. Stops in the table's last
+    ``merge_gap_frames`` + 1 frames (the clip ends) are not candidates.
+    """
+    v = velocities.merge(meta[["track_id", "team", "role"]], on="track_id", how="left")
+    v = v[v["role"].isin(cfg.roles) & np.isfinite(v["vx_mps"]) & np.isfinite(v["x_m"])]
+    if len(v) == 0:
+        return []
+    use_boxes = boxes is not None and all(c in boxes.columns for c in ("x1", "y1", "x2", "y2"))
+    if use_boxes:
+        assert boxes is not None
+        v = v.merge(boxes[["frame", "track_id", "x1", "y1", "x2", "y2"]], on=["frame", "track_id"], how="left")
+    v = v.sort_values(["track_id", "frame"]).reset_index(drop=True)
+    last_frame = int(v["frame"].max())
+    m = v[~v["interpolated"].fillna(False).astype(bool)] if "interpolated" in v.columns else v
+    fr = m["frame"].to_numpy(dtype=np.int64)
+    tid = m["track_id"].to_numpy()
+    same_next = np.r_[tid[1:] == tid[:-1], False]
+    nxt = np.r_[fr[1:], np.iinfo(np.int64).max]
+    stop = (~same_next | (nxt - fr > cfg.merge_gap_frames + 1)) & (fr < last_frame - cfg.merge_gap_frames - 1)
+    stops = m[stop]
+    if len(stops) == 0:
+        return []
+    pairs = stops.merge(v, on="frame", suffixes=("_a", "_b"))
+    pairs = pairs[pairs["track_id_a"] != pairs["track_id_b"]]
+    if cfg.opposing_only:
+        pairs = pairs[(pairs["team_a"] != pairs["team_b"]) & pairs["team_a"].isin(["light", "dark"])
+                      & pairs["team_b"].isin(["light", "dark"])]
+    if len(pairs) == 0:
+        return []
+    dx = pairs["x_m_b"].to_numpy() - pairs["x_m_a"].to_numpy()
+    dy = pairs["y_m_b"].to_numpy() - pairs["y_m_a"].to_numpy()
+    d = np.hypot(dx, dy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        closing = ((pairs["vx_mps_a"].to_numpy() - pairs["vx_mps_b"].to_numpy()) * dx
+                   + (pairs["vy_mps_a"].to_numpy() - pairs["vy_mps_b"].to_numpy()) * dy) / d
+    keep = (d <= cfg.overlap_distance_m) & (closing >= cfg.min_closing_mps)
+    if use_boxes:
+        ax1, ay1, ax2, ay2 = (pairs[f"{c}_a"].to_numpy(dtype=float) for c in ("x1", "y1", "x2", "y2"))
+        bx1, by1, bx2, by2 = (pairs[f"{c}_b"].to_numpy(dtype=float) for c in ("x1", "y1", "x2", "y2"))
+        inter = (np.clip(np.minimum(ax2, bx2) - np.maximum(ax1, bx1), 0, None)
+                 * np.clip(np.minimum(ay2, by2) - np.maximum(ay1, by1), 0, None))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            iou = inter / ((ax2 - ax1) * (ay2 - ay1) + (bx2 - bx1) * (by2 - by1) - inter)
+        keep &= np.nan_to_num(iou) >= cfg.overlap_iou
+    out: list[tuple[int, int, Any, Any]] = []
+    for r in pairs[keep].itertuples(index=False):
+        f = int(r.frame)
+        a, b = r.track_id_a, r.track_id_b
+        out.append((f, f, *((a, b) if a < b else (b, a))))
+    return sorted(set(out), key=lambda r: (r[0], str(r[2]), str(r[3])))
+
+
 def boards_contact_candidates(
-    velocities: pd.DataFrame, meta: pd.DataFrame, rink: RinkTemplate, cfg: ImpactConfig
+    velocities: pd.DataFrame, meta: pd.DataFrame, rink: RinkTemplate, cfg: ImpactConfig, fps: float = 30.0,
 ) -> list[tuple[int, int, Any]]:
-    """(contact frame, first frame, track) of players reaching the boards moving into them."""
+    """(contact frame, first frame, track) of players reaching the boards moving into them
+    (and, with ``boards_stop_candidates``, of tracks stopping on the way there)."""
     v = velocities.merge(meta[["track_id", "role"]], on="track_id", how="left")
     v = v[v["role"].isin(cfg.roles) & np.isfinite(v["vx_mps"]) & np.isfinite(v["x_m"])]
     if len(v) == 0:
@@ -455,7 +535,35 @@ def boards_contact_candidates(
     for tid, g in hits.sort_values(["track_id", "frame"]).groupby("track_id", sort=True):
         for first, f in _runs(g["frame"].to_numpy(dtype=np.int64), g["dist"].to_numpy(dtype=float), cfg.merge_gap_frames):
             out.append((f, first, tid))
+    if cfg.boards_stop_candidates:
+        out += _boards_stops(v, d, into, cfg, fps)
     return sorted(out, key=lambda r: (r[0], str(r[2])))
+
+
+def _boards_stops(v: pd.DataFrame, d: FloatArray, into: FloatArray, cfg: ImpactConfig,
+                  fps: float) -> list[tuple[int, int, Any]]:
+    """(frame, frame, track) where a track stops (ends, or its next measured row — rows flagged
+    ``interpolated`` do not count — is more than ``merge_gap_frames`` + 1 frames later) while
+    moving into the boards at ≥
+    ``min_closing_mps`` close enough to reach them within ``refine_max_frames``: near the
+    boards the player's box is cut by them (or lost), so the track often stops just before
+    the contact. Stops in the table's last ``merge_gap_frames`` + 1 frames are not candidates."""
+    measured = ~v["interpolated"].fillna(False).to_numpy(dtype=bool) if "interpolated" in v.columns \
+        else np.ones(len(v), dtype=bool)
+    last_frame = int(v["frame"].max())
+    fr = v["frame"].to_numpy(dtype=np.int64)[measured]
+    tid = v["track_id"].to_numpy()[measured]
+    d, into = d[measured], into[measured]
+    if len(fr) == 0:
+        return []
+    order = np.lexsort((fr, tid.astype(str)))
+    fr, tid, d, into = fr[order], tid[order], d[order], into[order]
+    same_next = np.r_[tid[1:] == tid[:-1], False]
+    nxt = np.r_[fr[1:], np.iinfo(np.int64).max]
+    reach = cfg.boards_distance_m + np.clip(into, 0, None) * cfg.refine_max_frames / fps
+    stop = ((~same_next | (nxt - fr > cfg.merge_gap_frames + 1)) & (fr < last_frame - cfg.merge_gap_frames - 1)
+            & (into >= cfg.min_closing_mps) & (d <= reach))
+    return [(int(f), int(f), t) for f, t in zip(fr[stop], tid[stop], strict=True)]
 
 
 def _line_slope(frames: npt.NDArray[np.int64], xy: FloatArray, lo: int, hi: int, fps: float,
@@ -590,9 +698,11 @@ def _closing_by_impact_parameter(
     closing = speed * cos
     sin = float(np.sqrt(ratio2))
     n = cos * u + sin * np.array([-u[1], u[0]])
-    # variance: the velocity part along n plus the geometry part (d closing / d β)² var β
+    # variance: the velocity part along n plus the geometry part (d closing / d β)² var β; the
+    # linearisation blows up for a grazing approach (cos → 0), where closing can only lie in
+    # [0, |dv|]: the geometry part is bounded by that range's (|dv| / 2)²
     dgeo = speed * sin / max(cos, 1e-3) / r
-    return closing, float(n @ dv_cov @ n + dgeo**2 * var_beta)
+    return closing, float(n @ dv_cov @ n + min(dgeo**2 * var_beta, (speed / 2) ** 2))
 
 
 def _time_to_contact(pre: dict[str, PreImpact], pair: bool, rink: RinkTemplate, cfg: ImpactConfig,
@@ -815,6 +925,13 @@ def find_impacts(
         xy_head, _ = head_anchored_positions(tr, H, shrink_tol=cfg.head_shrink_tol, mode=cfg.head_mode)
         if cfg.head_anchor == "all":
             xy_fit = xy_head
+    xy_cand = xy_head
+    if cfg.interpolated_rows == "search" and "interpolated" in tr.columns:
+        interp = tr["interpolated"].fillna(False).to_numpy(dtype=bool)
+        if interp.any():
+            xy_fit, xy_head = xy_fit.copy(), xy_head.copy()
+            xy_fit[interp] = np.nan
+            xy_head[interp] = np.nan
     groups = tr.groupby("track_id", sort=False).indices.items()
     per_track = {
         tid: (tr["frame"].to_numpy(dtype=np.int64)[idx], xy_fit[idx],
@@ -857,13 +974,19 @@ def find_impacts(
     if candidates:
         cand_vel = velocities
         if cfg.candidate_source == "head_savgol" and have_head:
-            cand_vel = _candidate_table(tr, xy_head, fps, cfg.candidate_window_frames)
+            cand_vel = _candidate_table(tr, xy_cand, fps, cfg.candidate_window_frames)
+        if "interpolated" in tr.columns and "interpolated" not in cand_vel.columns:
+            # the stop rules look for where the measurements stop, not the bridged rows
+            cand_vel = cand_vel.merge(tr[["frame", "track_id", "interpolated"]], on=["frame", "track_id"], how="left")
         if cfg.player_candidates:
-            for _, first, a, b in player_contact_candidates(cand_vel, meta, cfg, boxes=tracks):
+            found = player_contact_candidates(cand_vel, meta, cfg, boxes=tracks)
+            if cfg.stop_candidates:
+                found += disappearance_candidates(cand_vel, meta, cfg, boxes=tracks)
+            for _, first, a, b in found:
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": b, "kind": "player-player",
                               "source": "candidate", "refine": True})
         if cfg.boards_candidates:
-            for _, first, a in boards_contact_candidates(cand_vel, meta, rink, cfg):
+            for _, first, a in boards_contact_candidates(cand_vel, meta, rink, cfg, fps):
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": None, "kind": "player-boards",
                               "source": "candidate", "refine": True})
 

@@ -26,6 +26,12 @@ settled classes hold each other's boxes (each box labelled the *other* track's c
 another track *B* should have had (B has a gap of ≤ ``shared_max_gap`` frames there, B's
 interpolated box overlaps it by IoU ≥ ``shared_iou``) and whose class is B's settled class but
 not its own track's is moved to B; its own track then has a gap that interpolation fills.
+
+After cutting, :func:`link_merge_gaps` re-joins a player's track across a short merge: when a
+contact (or a close pass) puts two players behind one box, the occluded player's track ends
+next to the box that covers both and a new track starts next to it a few frames later; the
+new track is given the old one's id (``merge_link_frames``; the gap is then interpolated by
+``track_game``), so the player keeps one track through the contact.
 """
 
 from __future__ import annotations
@@ -58,6 +64,8 @@ class SplitConfig:
             ``slack + speed · Δt`` cuts; ``rink_max_speed_mps`` 0 disables.
         shared_iou / shared_max_gap: see :func:`reassign_shared_rows`; ``shared_iou`` 0 disables.
         crossed_iou: see :func:`swap_crossed_rows`; 0 disables.
+        merge_link_frames / merge_iou / merge_max_speed_mps / merge_slack_m: see
+            :func:`link_merge_gaps`; ``merge_link_frames`` 0 disables.
     """
 
     min_segment_rows: int = 6
@@ -70,8 +78,21 @@ class SplitConfig:
     shared_iou: float = 0.0
     shared_max_gap: int = 10
     crossed_iou: float = 0.0
+    merge_link_frames: int = 15
+    merge_iou: float = 0.05
+    merge_max_speed_mps: float = 10.0
+    merge_slack_m: float = 1.5
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.merge_link_frames, int) and not isinstance(self.merge_link_frames, bool)
+                and self.merge_link_frames >= 0):
+            raise InvalidArgumentError("merge_link_frames", self.merge_link_frames, "an integer ≥ 0 (0 disables)")
+        if not (isinstance(self.merge_iou, int | float) and 0.0 < self.merge_iou <= 1.0):
+            raise InvalidArgumentError("merge_iou", self.merge_iou, "a number in (0, 1]")
+        for name in ("merge_max_speed_mps", "merge_slack_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidArgumentError(name, v, "a finite number > 0")
         for name in ("shared_iou", "crossed_iou"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
@@ -384,4 +405,113 @@ def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.Arr
             new_ids[rows[k:]] = next_id
             cuts.append((old, int(fr[rows[k]]), found[k]))
             next_id += 1
+    if xyxy is not None and config.merge_link_frames > 0:
+        new_ids, _ = link_merge_gaps(new_ids, fr, np.asarray(xyxy, dtype=float), labels, rink_xy, fps, config)
     return new_ids, cuts
+
+
+def link_merge_gaps(track_ids: npt.ArrayLike, frames: npt.ArrayLike, xyxy: FloatArray, labels: npt.ArrayLike,
+                    rink_xy: FloatArray | None, fps: float, config: SplitConfig | None = None,
+                    ) -> tuple[IntArray, list[tuple[int, int, int]]]:
+    """Give a track that starts just after a merge the id of the track the merge interrupted.
+
+    A track *A* is interrupted at frame ``e`` when its next row is more than
+    ``merge_link_frames`` + 1 frames later, or it has none. A link *A@e → C* is allowed when
+    C's first frame ``s`` is 1 … ``merge_link_frames`` + 1 frames after ``e``, the settled
+    classes (at ``min_class_share``) of A and C are equal and non-empty, a third track *B*
+    (the box covering both players) has a row at ``e`` overlapping A's box (IoU ≥
+    ``merge_iou``) and a row at ``s`` — or its own last row, if it ends in the gap —
+    overlapping C's first box (IoU ≥ ``merge_iou``), and, where both ends have rink positions,
+    the jump is ≤ ``merge_slack_m + merge_max_speed_mps · (s − e) / fps``. Each interruption
+    links to at most one C and each C to one interruption (Hungarian on the gap's share of
+    the allowed gap plus the jump in units of ``merge_slack_m``). A link gives C's rows A's
+    id; A's rows after ``e`` (a later, separate association of A's id) get a new id. Links
+    apply in frame order, so chains (A → C → D) keep A's id.
+
+    Args:
+        track_ids, frames: (N,) per row; xyxy: (N, 4) boxes; labels: (N,) from
+            :func:`identity_labels`; rink_xy: (N, 2) foot points (NaN: none) or None.
+
+    Returns:
+        ((N,) track ids after linking, one ``(A, C, missing frames between them)`` per link, by
+        input ids).
+    """
+    from tasks.tracking.matching import INFEASIBLE, iou_matrix, linear_assignment
+
+    config = config or SplitConfig()
+    tid = np.asarray(track_ids, dtype=np.int64)
+    fr = np.asarray(frames, dtype=np.int64)
+    lab = np.asarray(labels, dtype=str)
+    boxes = np.asarray(xyxy, dtype=float)
+    n = len(tid)
+    if len(fr) != n or boxes.shape != (n, 4) or len(lab) != n:
+        raise TrackingInputError("frames/xyxy/labels", f"({n},), ({n}, 4), ({n},) aligned with track_ids",
+                                 (fr.shape, boxes.shape, lab.shape))
+    xy = np.full((n, 2), np.nan) if rink_xy is None else np.asarray(rink_xy, dtype=float)
+    if xy.shape != (n, 2):
+        raise TrackingInputError("rink_xy", f"({n}, 2)", xy.shape)
+    out = tid.copy()
+    if config.merge_link_frames <= 0 or n == 0:
+        return out, []
+    max_gap = config.merge_link_frames + 1
+    order = np.lexsort((fr, tid))
+    groups = np.split(order, np.flatnonzero(np.diff(tid[order])) + 1)
+    settled = {int(tid[g[0]]): settled_class(lab[g], config.min_class_share) for g in groups}
+    # interruptions (row of A's last box before a long gap or its end) and track starts
+    ends = np.array([int(g[k]) for g in groups
+                     for k in np.flatnonzero(np.diff(fr[g], append=np.iinfo(np.int64).max) > max_gap).tolist()],
+                    dtype=np.int64)
+    starts = np.array([int(g[0]) for g in groups], dtype=np.int64)
+    # rows per frame (ascending row order within a frame), O(N log N): one stable sort by frame
+    by_frame = np.argsort(fr, kind="stable")
+    uniq, first = np.unique(fr[by_frame], return_index=True)
+    rows_at: dict[int, npt.NDArray[np.intp]] = dict(zip(uniq.tolist(), np.split(by_frame, first[1:]), strict=True))
+    end_of = {int(tid[g[0]]): int(fr[g[-1]]) for g in groups}
+    row_of = {(int(t), int(f)): r for r, (t, f) in enumerate(zip(tid.tolist(), fr.tolist(), strict=True))}
+    start_fr = fr[starts]
+    cost = np.full((len(ends), len(starts)), INFEASIBLE)
+    for i, ra in enumerate(ends.tolist()):
+        a, ea = int(tid[ra]), int(fr[ra])
+        if settled[a] == "":
+            continue
+        others = rows_at[ea][tid[rows_at[ea]] != a]
+        if len(others) == 0:
+            continue
+        ov = iou_matrix(boxes[ra][None, :], boxes[others])[0]
+        witnesses = {int(tid[r]) for r in others[ov >= config.merge_iou]}
+        for j in np.flatnonzero((start_fr > ea) & (start_fr <= ea + max_gap)).tolist():
+            rc = int(starts[j])
+            c, sc = int(tid[rc]), int(fr[rc])
+            if c == a or settled[c] != settled[a]:
+                continue
+            ok = False
+            for b in witnesses - {c}:
+                rb = row_of.get((b, sc))
+                if rb is None and ea <= end_of[b] < sc:
+                    rb = row_of.get((b, end_of[b]))
+                if rb is not None and iou_matrix(boxes[rb][None, :], boxes[rc][None, :])[0, 0] >= config.merge_iou:
+                    ok = True
+                    break
+            if not ok:
+                continue
+            jump = float(np.linalg.norm(xy[rc] - xy[ra]))
+            if not math.isfinite(jump):
+                jump = config.merge_slack_m
+            elif jump > config.merge_slack_m + config.merge_max_speed_mps * (sc - ea) / fps:
+                continue
+            cost[i, j] = (sc - ea) / max_gap + jump / config.merge_slack_m
+    matches, _, _ = linear_assignment(cost, INFEASIBLE / 2)
+    next_id = int(tid.max()) + 1
+    links: list[tuple[int, int, int]] = []
+    for i, j in sorted(matches.tolist(), key=lambda m: int(fr[ends[m[0]]])):
+        ra, rc = int(ends[i]), int(starts[j])
+        a, c = int(out[ra]), int(out[rc])
+        if a == c:
+            continue
+        later = (out == a) & (fr > fr[ra])
+        if later.any():
+            out[later] = next_id
+            next_id += 1
+        out[out == c] = a
+        links.append((int(tid[ra]), int(tid[rc]), int(fr[rc] - fr[ra]) - 1))
+    return out, links
