@@ -115,3 +115,23 @@ def test_one_model_for_persons_and_landmarks_runs_one_forward_pass_per_batch(tmp
     arrays = stages.load_chunks([again])
     assert {"person_detection", "landmark_detection", "localize_chunk"} <= set(arrays["stages"].tolist())
     stages._DETECTORS.clear()
+
+
+def test_the_landmark_point_refiner_is_switched_on_from_the_pipeline_config(tmp_path: Path) -> None:
+    """``{landmark_points: true}`` in both option mappings (as the README says) gives one shared
+    RinkNet with the shipped landmark point refiner loaded; the default config gives none."""
+    from tasks.detection.landmark_point import LANDMARK_POINT_MANIFEST
+    from tasks.detection.rinknet import MODELS_DIR
+
+    if not (MODELS_DIR / LANDMARK_POINT_MANIFEST).is_file():
+        pytest.skip("models/landmarks.json is not shipped")
+    video = encode_clip(tmp_path / "g.mp4", 6)
+    job = _jobs(video, 10)[0]
+    for opts, on in (({}, False), ({"landmark_points": True}, True)):
+        cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=10, batch_frames=6, detector_options=opts, landmark_options=opts))
+        stages._DETECTORS.clear()
+        path = stages.analyze_chunk(job, cfg, ChunkCache(tmp_path / f"cache{on}"))
+        (det,) = stages._DETECTORS.values()
+        assert (det.landmark_points is not None) is on
+        assert "landmark_detection" in stages.load_chunks([path])["stages"].tolist()
+    stages._DETECTORS.clear()
