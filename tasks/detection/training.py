@@ -246,6 +246,58 @@ def save_model(net: Any, out_dir: Path, info: dict[str, Any]) -> dict[str, Any]:
     return manifest
 
 
+def _optimise(
+    net: Any,
+    cfg: Any,
+    step_fn: Callable[[int], tuple[Any, dict[str, float]]],
+    progress: Callable[[str], None] | None = None,
+    log_extra: Callable[[], dict[str, float]] | None = None,
+    after_step: Callable[[int], None] | None = None,
+) -> tuple[int, float, list[dict[str, float]]]:
+    """The loop the three trainers share: AdamW (``cfg.lr``, ``cfg.weight_decay``), linear
+    warm-up, then a cosine schedule over whichever budget runs out first, ``cfg.steps`` or
+    ``cfg.max_minutes`` (a run cut short by the time limit still anneals; the step count then
+    depends on the machine); gradients clipped at norm 10. ``step_fn(step)`` draws a batch and
+    returns (loss tensor, loss parts); every ``cfg.log_every`` steps the parts' means (plus
+    ``log_extra()``) go to the history and ``progress``. Returns (steps done, minutes, history)."""
+    import torch
+
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    warm = min(100, cfg.steps // 10 + 1)
+    t0 = time.perf_counter()
+    history: list[dict[str, float]] = []
+    running: dict[str, float] = {}
+    step = 0
+    for step in range(1, cfg.steps + 1):
+        frac = max((step - 1) / cfg.steps, (time.perf_counter() - t0) / 60 / cfg.max_minutes)
+        if frac >= 1.0:
+            if progress:
+                progress(f"stopping before step {step}: max_minutes={cfg.max_minutes} reached")
+            step -= 1
+            break
+        lr = cfg.lr * min(1.0, step / warm) * 0.5 * (1 + np.cos(np.pi * frac))
+        for group in opt.param_groups:
+            group["lr"] = lr
+        loss, parts = step_fn(step)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        opt.step()
+        for k, v in parts.items():
+            running[k] = running.get(k, 0.0) + v
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, "lr": lr,
+                   **{k: v / n for k, v in running.items()}, **(log_extra() if log_extra else {})}
+            history.append(rec)
+            running = {}
+            if progress:
+                progress(" ".join(f"{k}={v:.3g}" for k, v in rec.items()))
+        if after_step is not None:
+            after_step(step)
+    return step, (time.perf_counter() - t0) / 60, history
+
+
 def train(
     cache: SampleCache,
     cfg: TrainConfig,
@@ -270,24 +322,7 @@ def train(
     net = net if net is not None else RinkNet()
     net.train()
     n_p, n_l = net.config.n_person, net.config.n_landmark
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    warm = min(100, cfg.steps // 10 + 1)
-    t0 = time.perf_counter()
-    history: list[dict[str, float]] = []
-    running: dict[str, float] = {}
-    step = 0
-    for step in range(1, cfg.steps + 1):
-        # cosine schedule over whichever budget runs out first, steps or minutes, so a run cut
-        # short by the time limit still anneals (the step count then depends on the machine)
-        progress_frac = max((step - 1) / cfg.steps, (time.perf_counter() - t0) / 60 / cfg.max_minutes)
-        if progress_frac >= 1.0:
-            if progress:
-                progress(f"stopping before step {step}: max_minutes={cfg.max_minutes} reached")
-            step -= 1
-            break
-        lr = cfg.lr * min(1.0, step / warm) * 0.5 * (1 + np.cos(np.pi * progress_frac))
-        for group in opt.param_groups:
-            group["lr"] = lr
+    def one_step(_step: int) -> tuple[Any, dict[str, float]]:
         idx = rng.integers(0, len(cache), size=cfg.batch_size)
         imgs, targets = [], []
         for i in idx:
@@ -298,25 +333,17 @@ def train(
         t = {k: torch.from_numpy(np.stack([d[k] for d in targets])) for k in targets[0]}
         person, landmark = net(x)
         loss, parts = rinknet_loss(person, landmark, t, n_p, n_l)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-        opt.step()
-        for k, v in parts.items():
-            running[k] = running.get(k, 0.0) + v
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
-            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, "lr": lr, **{k: v / n for k, v in running.items()}}
-            history.append(rec)
-            running = {}
-            if progress:
-                progress(" ".join(f"{k}={v:.3g}" for k, v in rec.items()))
+        return loss, parts
+
+    def save_checkpoint(step: int) -> None:
         if checkpoint is not None and step % checkpoint_every == 0:
             from safetensors.torch import save_file
 
             save_file({k: v.detach().contiguous() for k, v in net.state_dict().items()}, str(checkpoint))
+
+    step, minutes, history = _optimise(net, cfg, one_step, progress, after_step=save_checkpoint)
     net.eval()
-    log = {"steps_done": step, "train_minutes": (time.perf_counter() - t0) / 60, "history": history, "train_config": asdict(cfg)}
+    log = {"steps_done": step, "train_minutes": minutes, "history": history, "train_config": asdict(cfg)}
     return net, log
 
 
@@ -606,6 +633,30 @@ def refiner_frame_samples(
     )
 
 
+def _shipped_rinknet_onnx_sha() -> str:
+    """sha256 of the shipped ``models/rinknet.onnx`` per its manifest ("" without one): second-stage
+    training caches are keyed by it, since they hold RinkNet's own outputs."""
+    from tasks.detection.rinknet import MODELS_DIR
+
+    if not (MODELS_DIR / MANIFEST_NAME).is_file():
+        return ""
+    sha: str = json.loads((MODELS_DIR / MANIFEST_NAME).read_text()).get("sha256", {}).get(ONNX_NAME, "")
+    return sha
+
+
+def _reusable_cache(path: Path, load: Callable[[Path], Any], meta: dict[str, Any],
+                    progress: Callable[[str], None] | None, what: str) -> Any:
+    """The training cache at ``path`` when it exists and was built with settings ``meta``, else None."""
+    if not path.is_file():
+        return None
+    cached = load(path)
+    if cached.info.get("cache_meta") != meta:
+        return None
+    if progress:
+        progress(f"reusing {what} {path} ({len(cached)} crops)")
+    return cached
+
+
 def build_refiner_cache(
     path: Path,
     n_clips: int,
@@ -619,22 +670,15 @@ def build_refiner_cache(
     """Render ``n_clips`` oracle clips (:func:`training_configs` from ``seed0``; full resolution),
     run ``detector`` (RinkNet) on each sampled frame and store the refiner's training crops at
     ``path`` (reused when present and its settings match)."""
-    from tasks.detection.rinknet import MODELS_DIR
     from tasks.synth.clip import PreparedClip
 
     data_cfg = data_cfg or RefinerDataConfig()
-    rinknet_sha = ""
-    if (MODELS_DIR / MANIFEST_NAME).is_file():
-        rinknet_sha = json.loads((MODELS_DIR / MANIFEST_NAME).read_text()).get("sha256", {}).get(ONNX_NAME, "")
     meta = {"n_clips": n_clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "refiner": refiner_cfg.to_dict(),
-            "data": asdict(data_cfg), "rinknet_onnx_sha256": rinknet_sha,
+            "data": asdict(data_cfg), "rinknet_onnx_sha256": _shipped_rinknet_onnx_sha(),
             "detector_person_threshold": getattr(getattr(detector, "decode", None), "person_threshold", None)}
-    if path.is_file():
-        cached = RefinerData.load(path)
-        if cached.info.get("cache_meta") == meta:
-            if progress:
-                progress(f"reusing refiner training cache {path} ({len(cached)} crops)")
-            return cached
+    cached = _reusable_cache(path, RefinerData.load, meta, progress, "refiner training cache")
+    if cached is not None:
+        return cached
     rng = np.random.default_rng([seed0, 0x2EF1])
     crops, label, target, source, frame_idx = [], [], [], [], []
     n_frames = 0
@@ -731,47 +775,27 @@ def train_refiner(
     counts = np.bincount(data.label, minlength=len(PERSON_CLASSES) + 1).astype(np.float64)
     w = np.power(np.maximum(counts, 1.0), -cfg.class_balance)[data.label]
     p = w / w.sum()
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    warm = min(100, cfg.steps // 10 + 1)
-    t0 = time.perf_counter()
-    history: list[dict[str, float]] = []
-    running: dict[str, float] = {}
-    correct = seen = 0
-    step = 0
-    for step in range(1, cfg.steps + 1):
-        frac = max((step - 1) / cfg.steps, (time.perf_counter() - t0) / 60 / cfg.max_minutes)
-        if frac >= 1.0:
-            if progress:
-                progress(f"stopping before step {step}: max_minutes={cfg.max_minutes} reached")
-            step -= 1
-            break
-        lr = cfg.lr * min(1.0, step / warm) * 0.5 * (1 + np.cos(np.pi * frac))
-        for group in opt.param_groups:
-            group["lr"] = lr
+    acc = [0, 0]  # correct, seen since the last log record
+
+    def one_step(_step: int) -> tuple[Any, dict[str, float]]:
         idx = np.sort(rng.choice(len(data), size=cfg.batch_size, p=p))
         crops, tg = augment_crops(data.crops[idx], data.target[idx], rng)
         x = torch.from_numpy(crops).permute(0, 3, 1, 2).float() / 255.0
         label = torch.from_numpy(data.label[idx])
         logits, delta = net(x)
         loss, parts = refiner_loss(logits, delta, label, torch.from_numpy(tg), cfg.box_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-        opt.step()
-        correct += int((logits.argmax(1) == label).sum())
-        seen += len(label)
-        for k, v in parts.items():
-            running[k] = running.get(k, 0.0) + v
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
-            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, "lr": lr,
-                   **{k: v / n for k, v in running.items()}, "train_acc": correct / max(seen, 1)}
-            history.append(rec)
-            running, correct, seen = {}, 0, 0
-            if progress:
-                progress(" ".join(f"{k}={v:.3g}" for k, v in rec.items()))
+        acc[0] += int((logits.argmax(1) == label).sum())
+        acc[1] += len(label)
+        return loss, parts
+
+    def train_acc() -> dict[str, float]:
+        out = {"train_acc": acc[0] / max(acc[1], 1)}
+        acc[0] = acc[1] = 0
+        return out
+
+    step, minutes, history = _optimise(net, cfg, one_step, progress, log_extra=train_acc)
     net.eval()
-    log = {"steps_done": step, "train_minutes": (time.perf_counter() - t0) / 60, "history": history,
+    log = {"steps_done": step, "train_minutes": minutes, "history": history,
            "train_config": asdict(cfg), "class_counts": counts.astype(int).tolist()}
     return net, log
 
@@ -1056,19 +1080,12 @@ def build_landmark_point_cache(
     from tasks.synth.clip import PreparedClip
 
     data_cfg = data_cfg or LandmarkPointDataConfig()
-    from tasks.detection.rinknet import MODELS_DIR
-
-    rinknet_sha = ""
-    if (MODELS_DIR / MANIFEST_NAME).is_file():
-        rinknet_sha = json.loads((MODELS_DIR / MANIFEST_NAME).read_text()).get("sha256", {}).get(ONNX_NAME, "")
     meta = {"n_clips": n_clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "point": point_cfg.to_dict(),
-            "data": asdict(data_cfg), "rinknet_onnx_sha256": rinknet_sha, "modes": list(LANDMARK_POINT_MODES)}
-    if path.is_file():
-        cached = LandmarkPointData.load(path)
-        if cached.info.get("cache_meta") == meta:
-            if progress:
-                progress(f"reusing landmark refiner training cache {path} ({len(cached)} crops)")
-            return cached
+            "data": asdict(data_cfg), "rinknet_onnx_sha256": _shipped_rinknet_onnx_sha(),
+            "modes": list(LANDMARK_POINT_MODES)}
+    cached = _reusable_cache(path, LandmarkPointData.load, meta, progress, "landmark refiner training cache")
+    if cached is not None:
+        return cached
     t_build = time.perf_counter()
     rng = np.random.default_rng([seed0, 0x1A4D])
     modes = ("fixed", "panning", "zoom")
@@ -1181,22 +1198,7 @@ def train_landmark_points(
     counts = np.bincount(data.mode, minlength=3).astype(np.float64)
     w = np.power(np.maximum(counts, 1.0), -cfg.mode_balance)[data.mode]
     p = w / w.sum()
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    warm = min(100, cfg.steps // 10 + 1)
-    t0 = time.perf_counter()
-    history: list[dict[str, float]] = []
-    running: dict[str, float] = {}
-    step = 0
-    for step in range(1, cfg.steps + 1):
-        frac = max((step - 1) / cfg.steps, (time.perf_counter() - t0) / 60 / cfg.max_minutes)
-        if frac >= 1.0:
-            if progress:
-                progress(f"stopping before step {step}: max_minutes={cfg.max_minutes} reached")
-            step -= 1
-            break
-        lr = cfg.lr * min(1.0, step / warm) * 0.5 * (1 + np.cos(np.pi * frac))
-        for group in opt.param_groups:
-            group["lr"] = lr
+    def one_step(_step: int) -> tuple[Any, dict[str, float]]:
         idx = np.sort(rng.choice(len(data), size=cfg.batch_size, p=p))
         fine, ctx = data.fine[idx].copy(), data.context[idx].copy()
         flip = rng.random(len(idx)) < 0.5
@@ -1213,23 +1215,12 @@ def train_landmark_points(
         xf = torch.from_numpy(fine).permute(0, 3, 1, 2).float() / 255.0
         xc = torch.from_numpy(ctx).permute(0, 3, 1, 2).float() / 255.0
         t = {k: torch.from_numpy(np.stack([d[k] for d in targets])) for k in targets[0]}
-        out = net(xf, xc)
-        loss, parts = point_loss(out, t, cfg.offset_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-        opt.step()
-        for k, v in parts.items():
-            running[k] = running.get(k, 0.0) + v
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
-            rec = {"step": float(step), "minutes": (time.perf_counter() - t0) / 60, "lr": lr, **{k: v / n for k, v in running.items()}}
-            history.append(rec)
-            running = {}
-            if progress:
-                progress(" ".join(f"{k}={v:.3g}" for k, v in rec.items()))
+        loss, parts = point_loss(net(xf, xc), t, cfg.offset_weight)
+        return loss, parts
+
+    step, minutes, history = _optimise(net, cfg, one_step, progress)
     net.eval()
-    log = {"steps_done": step, "train_minutes": (time.perf_counter() - t0) / 60, "history": history,
+    log = {"steps_done": step, "train_minutes": minutes, "history": history,
            "train_config": asdict(cfg), "mode_counts": counts.astype(int).tolist()}
     return net, log
 

@@ -219,3 +219,17 @@ def test_rinkflow_train_refuses_an_unknown_stage_with_a_one_line_reason() -> Non
     res = CliRunner().invoke(app, ["train", "--stage", "everything", "--quiet"])
     assert res.exit_code == 2
     assert "invalid --stage='everything'; allowed: rinknet, refiner, landmarks, all" in res.output
+
+
+def test_a_training_cache_is_reused_only_when_built_with_the_same_settings(tmp_path: Path) -> None:
+    from tasks.detection.training import RefinerData, _reusable_cache
+
+    n = 3
+    meta = {"n_clips": 2, "seed0": 5}
+    RefinerData(np.zeros((n, 8, 4, 3), np.uint8), np.zeros(n, np.int64), np.zeros((n, 4), np.float32),
+                np.zeros(n, np.int64), np.zeros(n, np.int64), {"cache_meta": meta}).save(tmp_path / "d.npz")
+    said: list[str] = []
+    got = _reusable_cache(tmp_path / "d.npz", RefinerData.load, meta, said.append, "refiner cache")
+    assert got is not None and len(got) == n and said and "reusing refiner cache" in said[0]
+    assert _reusable_cache(tmp_path / "d.npz", RefinerData.load, {**meta, "seed0": 6}, None, "x") is None
+    assert _reusable_cache(tmp_path / "missing.npz", RefinerData.load, meta, None, "x") is None
