@@ -28,7 +28,6 @@ All pixel settings are at the 1280-px-wide scale and scale with the frame width.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +38,12 @@ import numpy.typing as npt
 
 from tasks.detection.base import Frame
 from tasks.detection.refine import extract_crops
-from tasks.detection.rinknet import MODELS_DIR, load_manifest, ort_session, verified_path
+from tasks.detection.rinknet import (
+    load_manifest,
+    load_second_stage,
+    ort_session,
+    verified_path,
+)
 from tasks.detection.types import DetectionError, LandmarkDetections
 from tasks.errors import InvalidArgumentError, ModelError
 from tasks.rink import LANDMARK_GROUPS
@@ -342,8 +346,6 @@ class _TorchPoints:
         return heat.numpy().astype(np.float32), off.numpy().astype(np.float32)
 
 
-_CACHE: dict[tuple[str, int | None], tuple[_OrtPoints, dict[str, Any]]] = {}
-_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -413,13 +415,9 @@ class LandmarkPointRefiner:
             arch = net.config.to_dict()
             manifest = {}
         else:
-            d = Path(model_dir) if model_dir is not None else MODELS_DIR
-            key = (str(d.resolve()), num_threads)
-            with _LOCK:
-                if key not in _CACHE:
-                    m = load_point_manifest(d)
-                    _CACHE[key] = (_OrtPoints(verified_point_path(d, LANDMARK_POINT_ONNX), num_threads), m)
-                self.runner, manifest = _CACHE[key]
+            self.runner, manifest = load_second_stage(
+                model_dir, num_threads, "landmark points", load_point_manifest,
+                lambda d: _OrtPoints(verified_point_path(d, LANDMARK_POINT_ONNX), num_threads))
             arch = manifest["config"]
         try:
             self.crop = int(arch["crop"])

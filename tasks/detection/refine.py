@@ -19,7 +19,6 @@ weights it was trained against, training command and figures).
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +30,12 @@ import numpy.typing as npt
 
 from tasks.detection.base import Frame
 from tasks.detection.postprocess import PostprocessConfig, postprocess
-from tasks.detection.rinknet import MODELS_DIR, load_manifest, ort_session, verified_path
+from tasks.detection.rinknet import (
+    load_manifest,
+    load_second_stage,
+    ort_session,
+    verified_path,
+)
 from tasks.detection.types import PERSON_CLASSES, DetectionError, Detections
 from tasks.errors import InvalidArgumentError, ModelError
 
@@ -210,8 +214,6 @@ class _TorchRefiner:
         return prob.numpy().astype(np.float32), delta.numpy().astype(np.float32)
 
 
-_CACHE: dict[tuple[str, int | None], tuple[_OrtRefiner, dict[str, Any]]] = {}
-_LOCK = threading.Lock()
 
 
 class Refiner:
@@ -244,13 +246,9 @@ class Refiner:
             arch = net.config.to_dict()
             manifest = {}
         else:
-            d = Path(model_dir) if model_dir is not None else MODELS_DIR
-            key = (str(d.resolve()), num_threads)
-            with _LOCK:
-                if key not in _CACHE:
-                    m = load_refiner_manifest(d)
-                    _CACHE[key] = (_OrtRefiner(verified_refiner_path(d, REFINER_ONNX), num_threads), m)
-                self.runner, manifest = _CACHE[key]
+            self.runner, manifest = load_second_stage(
+                model_dir, num_threads, "refiner", load_refiner_manifest,
+                lambda d: _OrtRefiner(verified_refiner_path(d, REFINER_ONNX), num_threads))
             arch = manifest["config"]
         self.crop_wh = (int(arch["crop_w"]), int(arch["crop_h"]))
         self.margin = float(arch["margin"])

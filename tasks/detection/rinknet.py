@@ -287,6 +287,26 @@ _CACHE_LOCK = threading.Lock()
 _MEMO: dict[int, tuple[Any, list[Detections], list[LandmarkDetections]]] = {}
 
 
+_STAGE_CACHE: dict[tuple[str, str, int | None], tuple[Any, dict[str, Any]]] = {}
+
+
+def load_second_stage(
+    model_dir: str | Path | None, num_threads: int | None, kind: str,
+    read_manifest: Callable[[Path], dict[str, Any]], make_runner: Callable[[Path], Any],
+) -> tuple[Any, dict[str, Any]]:
+    """(runner, manifest) of a second-stage model (``kind``: person refiner, landmark refiner) in
+    ``model_dir`` (default ``models/``), loaded once per (folder, kind, threads) and shared by
+    every detector built on it: ``read_manifest(folder)``, then ``make_runner(folder)`` (which
+    verifies its file's checksum)."""
+    d = Path(model_dir) if model_dir is not None else MODELS_DIR
+    key = (str(d.resolve()), kind, num_threads)
+    with _CACHE_LOCK:
+        if key not in _STAGE_CACHE:
+            manifest = read_manifest(d)
+            _STAGE_CACHE[key] = (make_runner(d), manifest)
+        return _STAGE_CACHE[key]
+
+
 def _load_runner(model_dir: Path, backend: str, num_threads: int | None) -> tuple[_Runner, dict[str, Any]]:
     key = (str(model_dir.resolve()), backend, num_threads)
     with _CACHE_LOCK:
