@@ -245,6 +245,41 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
             "geometry pass + point refiner, no located candidates": {**lp, "landmark_points_config": replace(base, use_located=False)},
             "point refiner without geometry pass": {**lp, "landmark_refine": False},
         }
+        # round 5: decode-time options (per-group thresholds, corroborated weak peaks, fallback merge)
+        cp = (("circle_point", 0.2),)
+        decode = {
+            "point refiner, circle_point threshold 0.2": replace(base, group_threshold=cp),
+            "point refiner, circle_point threshold 0.15": replace(base, group_threshold=(("circle_point", 0.15),)),
+            "point refiner, corroborated ≥ 0.1 by located within 3 px": replace(base, corroborated_threshold=0.1),
+            "point refiner, corroborated ≥ 0.1 by located within 6 px": replace(
+                base, corroborated_threshold=0.1, corroborate_px=6.0),
+            "point refiner, corroborated ≥ 0.15 by RinkNet within 3 px": replace(
+                base, corroborated_threshold=0.15, corroborate="first"),
+            "point refiner, corroborated ≥ 0.1 by both within 3 px": replace(
+                base, corroborated_threshold=0.1, corroborate="both"),
+            "point refiner, fallback merge 16 px": replace(base, merge="fallback"),
+            "point refiner, fallback merge 8 px": replace(base, merge="fallback", fallback_px=8.0),
+            "point refiner, circle 0.2 + corroborated ≥ 0.1 by both": replace(
+                base, group_threshold=cp, corroborated_threshold=0.1, corroborate="both"),
+            **{f"point refiner, corroborated ≥ {t} by {w} within {d:g} px": replace(
+                base, corroborated_threshold=t, corroborate=w, corroborate_px=d)
+               for t, w, d in ((0.05, "both", 3.0), (0.1, "both", 2.0), (0.1, "both", 5.0), (0.15, "both", 3.0),
+                               (0.1, "first", 3.0), (0.05, "first", 2.0))},
+            **{f"point refiner, threshold {t} + corroborated ≥ 0.1 by both within {d:g} px": replace(
+                base, threshold=t, corroborated_threshold=0.1, corroborate="both", corroborate_px=d)
+               for t, d in ((0.35, 3.0), (0.4, 3.0), (0.5, 3.0), (0.4, 5.0), (0.35, 4.0), (0.35, 5.0), (0.33, 3.0))},
+            "point refiner, threshold 0.35 + corroborated ≥ 0.05 by both within 3 px": replace(
+                base, threshold=0.35, corroborated_threshold=0.05, corroborate="both"),
+            "point refiner, corroborated ≥ 0.1 by both within 3 px + fallback merge 8 px": replace(
+                base, corroborated_threshold=0.1, corroborate="both", merge="fallback", fallback_px=8.0),
+            "point refiner, corroborated ≥ 0.1 by both within 3 px + circle_point 0.25": replace(
+                base, corroborated_threshold=0.1, corroborate="both", group_threshold=(("circle_point", 0.25),)),
+        }
+        points.update({f"geometry pass + {k}": {**lp, "landmark_points_config": v} for k, v in decode.items()})
+    if which == "decode":
+        return {k: v for k, v in points.items() if k == "geometry pass + point refiner" or (k.startswith("geometry pass + point refiner, ")
+                and k.split(", ", 1)[1].startswith(("circle", "corroborated", "fallback", "threshold 0.3",
+                                                    "threshold 0.4 +", "threshold 0.5 +")))}
     if which == "points":
         return {"subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False}, **points}
     if which == "final":
@@ -253,7 +288,9 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
             "subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
             **{k: v for k, v in points.items() if k in (
                 "geometry pass + point refiner", "geometry pass + point refiner, threshold 0.2",
-                "point refiner without geometry pass")},
+                "point refiner without geometry pass",
+                "geometry pass + point refiner, corroborated ≥ 0.1 by both within 3 px",
+                "geometry pass + point refiner, threshold 0.35 + corroborated ≥ 0.1 by both within 4 px")},
         }
     legacy: dict[str, dict[str, Any]] = {
         "peak (before)": {"decode": DecodeConfig(landmark_subpixel=False), "landmark_refine": False},
@@ -331,8 +368,8 @@ def main() -> None:
     ap.add_argument("--refiner-dir", type=Path, default=None, help="refiner files (default: models/)")
     ap.add_argument("--landmarks", action="store_true", help="landmark decoders side by side (one run) instead")
     ap.add_argument("--landmark-points-dir", type=Path, default=None, help="landmark point refiner files (default: models/)")
-    ap.add_argument("--landmark-variants", choices=("all", "points", "final"), default="all",
-                    help="which landmark decoders (--landmarks): all, the point refiner's variants, or the final comparison")
+    ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final"), default="all",
+                    help="which landmark decoders (--landmarks): all, the point refiner's variants, its round-5 decode options, or the final comparison")
     args = ap.parse_args()
     import torch
 

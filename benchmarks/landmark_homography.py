@@ -12,6 +12,11 @@ on or off (default: the detector's default), e.g.
 
     .venv/bin/python benchmarks/landmark_homography.py --landmark-refine on --landmark-points off --detector default --seeds 1001 1002 1003 --frames 150
 
+``--landmark-points-decode KEY=VALUE ...`` overrides fields of the refiner's decoding
+(:class:`tasks.detection.landmark_point.LandmarkPointDecodeConfig`, on top of the manifest's
+``decode``; values are JSON, else strings), e.g. ``--landmark-points-decode
+corroborated_threshold=0.1 corroborate=both``.
+
 Every other argument goes to ``benchmarks/homography.py`` unchanged.
 """
 
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import sys
 from pathlib import Path
 
@@ -40,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="landmark point refiner on/off (default: the detector's default)")
     ap.add_argument("--landmark-points-dir", type=Path, default=None,
                     help="landmark point refiner files (default: models/)")
+    ap.add_argument("--landmark-points-decode", nargs="+", default=None, metavar="KEY=VALUE",
+                    help="overrides of the refiner's decode config (JSON values), on top of the manifest's decode")
     ap.add_argument("--skip-per-frame", action="store_true",
                     help="do not run the published per-frame method (its cold-start fit costs ≈ 3 s per fixed-view "
                          "frame here); its columns then read coverage 0 / NaN")
@@ -52,6 +60,20 @@ def main(argv: list[str] | None = None) -> int:
 
         bench.measure_frame = no_fit  # type: ignore[assignment]
     flag = args.landmark_refine == "on"
+    lp_config = None
+    if args.landmark_points_decode:
+        from tasks.detection.landmark_point import LandmarkPointDecodeConfig, load_point_manifest
+
+        over: dict[str, object] = {}
+        for item in args.landmark_points_decode:
+            key, sep, val = item.partition("=")
+            if not sep:
+                ap.error(f"--landmark-points-decode: expected KEY=VALUE, got {item!r}")
+            try:
+                over[key] = json.loads(val)
+            except json.JSONDecodeError:
+                over[key] = val
+        lp_config = LandmarkPointDecodeConfig(**{**load_point_manifest(args.landmark_points_dir).get("decode", {}), **over})
 
     def detector(name: str = "default", **kw: object) -> object:
         if name in ("default", "rinknet_torch"):
@@ -60,12 +82,15 @@ def main(argv: list[str] | None = None) -> int:
                 kw.setdefault("landmark_points", args.landmark_points == "on")
             if args.landmark_points_dir is not None:
                 kw.setdefault("landmark_points_dir", args.landmark_points_dir)
+            if lp_config is not None:
+                kw.setdefault("landmark_points_config", lp_config)
             if args.landmark_refine == "before":
                 kw.setdefault("decode", DecodeConfig(landmark_subpixel=False))
         return get_landmark_detector(name, **kw)
 
     bench.get_landmark_detector = functools.update_wrapper(detector, get_landmark_detector)  # type: ignore[assignment]
-    print(f"landmark_refine={args.landmark_refine} landmark_points={args.landmark_points or 'default'}")
+    print(f"landmark_refine={args.landmark_refine} landmark_points={args.landmark_points or 'default'}"
+          + (f" landmark_points_config={lp_config}" if lp_config is not None else ""))
     return int(bench.main(rest))
 
 

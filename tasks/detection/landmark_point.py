@@ -51,7 +51,8 @@ from tasks.rink import LANDMARK_GROUPS
 LANDMARK_POINT_MANIFEST = "landmarks.json"
 LANDMARK_POINT_WEIGHTS = "landmarks.safetensors"
 LANDMARK_POINT_ONNX = "landmarks.onnx"
-MERGES = ("replace", "union")
+MERGES = ("replace", "union", "fallback")
+CORROBORATE = ("located", "first", "both")
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -76,7 +77,17 @@ class LandmarkPointDecodeConfig:
         merge: ``replace``: inside the crops' interiors the refiner's points replace RinkNet's;
             ``union``: RinkNet's points are kept unless a refiner point of their group lies
             within ``merge_px``.
+            ``fallback``: as ``replace``, but a RinkNet point inside a crop stays when no refiner
+            point of its group lies within ``fallback_px`` (the refiner found nothing there).
         merge_px: see ``merge``.
+        group_threshold: per-group overrides of ``threshold``, ``((group, threshold), ...)``
+            (a JSON object or list of pairs in the manifest).
+        corroborated_threshold: when set, a peak below its threshold but ≥ this is kept if an
+            *anchor* of its group lies within ``corroborate_px`` (None: off).
+        corroborate: the anchors: ``located`` (the fitted camera's projections of landmarks
+            RinkNet missed), ``first`` (RinkNet's points), or ``both``.
+        corroborate_px: see ``corroborated_threshold``.
+        fallback_px: see ``merge``.
     """
 
     candidate_threshold: float = 0.15
@@ -88,13 +99,39 @@ class LandmarkPointDecodeConfig:
     use_located: bool = True
     merge: str = "replace"
     merge_px: float = 3.0
+    group_threshold: tuple[tuple[str, float], ...] = ()
+    corroborated_threshold: float | None = None
+    corroborate: str = "located"
+    corroborate_px: float = 3.0
+    fallback_px: float = 16.0
+
+    def group_thresholds(self) -> FloatArray:
+        """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
+        t = np.full(len(LANDMARK_GROUPS), self.threshold, np.float64)
+        for g, v in self.group_threshold:
+            t[LANDMARK_GROUPS.index(g)] = v
+        return t
 
     def __post_init__(self) -> None:
-        for name in ("candidate_threshold", "threshold"):
+        gt = self.group_threshold
+        pairs = list(gt.items()) if isinstance(gt, dict) else list(gt)
+        try:
+            norm = tuple(sorted((str(g), float(t)) for g, t in pairs))
+        except (TypeError, ValueError) as exc:
+            raise InvalidArgumentError("group_threshold", gt, "(group, threshold) pairs") from exc
+        object.__setattr__(self, "group_threshold", norm)
+        for g, t in norm:
+            if g not in LANDMARK_GROUPS:
+                raise InvalidArgumentError("group_threshold", g, "a landmark group (" + ", ".join(LANDMARK_GROUPS) + ")")
+            if not 0.0 < t < 1.0:
+                raise InvalidArgumentError("group_threshold", t, "thresholds in (0, 1)")
+        for name in ("candidate_threshold", "threshold") + (() if self.corroborated_threshold is None else ("corroborated_threshold",)):
             v = getattr(self, name)
             if not 0.0 < v < 1.0:
                 raise InvalidArgumentError(name, v, "a number in (0, 1)")
-        for name in ("nms_px", "cover_px", "merge_px"):
+        if self.corroborate not in CORROBORATE:
+            raise InvalidArgumentError("corroborate", self.corroborate, " or ".join(CORROBORATE))
+        for name in ("nms_px", "cover_px", "merge_px", "corroborate_px", "fallback_px"):
             if not getattr(self, name) > 0:
                 raise InvalidArgumentError(name, getattr(self, name), "a number > 0")
         if self.interior_px < 0:
@@ -220,13 +257,16 @@ def decode_crops(
     crop: int,
     config: LandmarkPointDecodeConfig,
     image_w: int,
+    anchors: LandmarkDetections | None = None,
 ) -> LandmarkDetections:
     """One frame's refiner outputs → points in frame pixels.
 
     heat: (C, G, n, n) peak-masked scores; offset: (C, 2, n, n) sub-cell offsets (cells, from
     the cell's corner); regions: (C, 4) the fine windows (:func:`point_regions`); crop: the
     network's crop side (the output stride is ``crop / n``). Peaks ≥ ``config.threshold`` farther
-    than ``interior_px`` from the crop edge, per-group NMS at ``nms_px`` across crops."""
+    than ``interior_px`` from the crop edge, per-group NMS at ``nms_px`` across crops.
+    ``group_threshold`` overrides the threshold per group; with ``corroborated_threshold`` set,
+    weaker peaks (≥ it) are kept within ``corroborate_px`` of an ``anchors`` point of their group."""
     hm = np.asarray(heat)
     off = np.asarray(offset)
     reg = np.asarray(regions, np.int64).reshape(-1, 4)
@@ -242,7 +282,12 @@ def decode_crops(
     px = image_w / 1280.0
     n = hm.shape[2]
     stride = crop / n
-    c, g, iy, ix = np.nonzero(hm >= config.threshold)
+    thr = config.group_thresholds()
+    low = thr.copy()
+    use_anchors = config.corroborated_threshold is not None and anchors is not None and len(anchors) > 0
+    if use_anchors:
+        low = np.minimum(low, float(config.corroborated_threshold or 0.0))
+    c, g, iy, ix = np.nonzero(hm >= low[None, :, None, None])
     if len(c) == 0:
         return LandmarkDetections.empty()
     uc = (ix + off[c, 0, iy, ix]) * stride  # crop pixels
@@ -256,6 +301,15 @@ def decode_crops(
     score = hm[c, g, iy, ix].astype(np.float32)
     groups = np.asarray(LANDMARK_GROUPS)[g]
     uv = np.stack([u, v], axis=1)
+    ok = score >= thr[g]
+    if use_anchors and anchors is not None and not ok.all():
+        weak = np.flatnonzero(~ok)
+        near = np.hypot(uv[weak, None, 0] - anchors.uv[None, :, 0], uv[weak, None, 1] - anchors.uv[None, :, 1])
+        same = groups[weak, None] == np.asarray(anchors.group)[None, :]
+        ok[weak] = (np.where(same, near, np.inf) <= config.corroborate_px * px).any(axis=1)
+    uv, score, groups = uv[ok], score[ok], groups[ok]
+    if len(uv) == 0:
+        return LandmarkDetections.empty()
     keep = nms_points(uv, score, groups, config.nms_px * px)
     return LandmarkDetections(uv[keep].astype(np.float32), np.clip(score[keep], 0, 1), groups[keep])
 
@@ -284,8 +338,13 @@ def merge_points(
     """RinkNet's points ``first`` + the refiner's ``refined`` of one frame (see ``config.merge``),
     sorted by score."""
     px = image_w / 1280.0
-    if config.merge == "replace":
+    if config.merge in ("replace", "fallback"):
         keep = ~interior_mask(first.uv, regions, config.interior_px, px)
+        if config.merge == "fallback":
+            for i in np.flatnonzero(~keep):
+                same = refined.group == first.group[i]
+                if not same.any() or np.hypot(*(refined.uv[same] - first.uv[i]).T).min() > config.fallback_px * px:
+                    keep[i] = True
     else:
         keep = np.ones(len(first), bool)
         for i in np.flatnonzero(keep):
@@ -444,6 +503,25 @@ class LandmarkPointRefiner:
         px = frame_wh[0] / 1280.0
         return crop_centres(np.concatenate(parts_uv), np.concatenate(parts_s), frame_wh, cfg.cover_px * px, cfg.max_crops)
 
+    def anchors(self, inp: FrameLandmarkInput) -> LandmarkDetections | None:
+        """Points that corroborate weak refiner peaks (``config.corroborate``), or None when off."""
+        cfg = self.config
+        if cfg.corroborated_threshold is None:
+            return None
+        parts = []
+        if cfg.corroborate in ("located", "both") and inp.located is not None:
+            parts.append(inp.located)
+        if cfg.corroborate in ("first", "both"):
+            parts.append(inp.first)
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return None
+        return LandmarkDetections(
+            np.concatenate([p.uv for p in parts]).astype(np.float32),
+            np.concatenate([p.score for p in parts]).astype(np.float32),
+            np.concatenate([np.asarray(p.group) for p in parts]),
+        )
+
     def predict(self, fine: npt.NDArray[np.uint8], context: npt.NDArray[np.uint8]) -> PointOutputs:
         """Crops (N, c, c, 3) uint8 twice → heat (N, G, n, n), offset (N, 2, n, n), ``max_batch`` at a time."""
         c = self.crop
@@ -483,7 +561,7 @@ class LandmarkPointRefiner:
         for f, inp, rg in zip(frames, inputs, regs, strict=True):
             e = s + len(rg)
             W = f.shape[1]
-            refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, self.config, W)
+            refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, self.config, W, self.anchors(inp))
             out.append(merge_points(inp.first, refined, rg, self.config, W))
             s = e
         return out

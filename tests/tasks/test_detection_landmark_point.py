@@ -289,3 +289,64 @@ def test_a_trained_refiner_finds_more_landmarks_within_3_px_than_rinknet_alone()
     r_off = landmark_scores(off.detect_landmarks([img.copy()]), truth, 3.0)
     assert r_on["n_true"] >= 20
     assert r_on["recall"] >= r_off["recall"] + 0.05 and r_on["recall"] >= 0.85
+
+
+def test_per_group_thresholds_override_the_global_one_and_come_from_json_objects() -> None:
+    heat, off = _two_peak_outputs()
+    reg = np.array([[100, 200, 164, 264]])
+    low_spot = LandmarkPointDecodeConfig(**json.loads('{"group_threshold": {"faceoff_spot": 0.05}}'))  # a manifest
+    assert low_spot.group_threshold == (("faceoff_spot", 0.05),) and hash(low_spot) == hash(
+        LandmarkPointDecodeConfig(**json.loads('{"group_threshold": [["faceoff_spot", 0.05]]}')))
+    d = decode_crops(heat, off, reg, 64, low_spot, 1280)
+    assert sorted(d.group.tolist()) == ["circle_point", "circle_point", "faceoff_spot"]
+    np.testing.assert_allclose(d.uv[d.group == "faceoff_spot"], [[140.0, 240.0]], atol=1e-4)
+    high_circle = decode_crops(heat, off, reg, 64, LandmarkPointDecodeConfig(group_threshold=(("circle_point", 0.85),)), 1280)
+    np.testing.assert_allclose(high_circle.score, [0.9])
+    assert LandmarkPointDecodeConfig().group_thresholds().tolist() == [0.3] * G
+    with pytest.raises(InvalidArgumentError, match="group_threshold"):
+        LandmarkPointDecodeConfig(group_threshold=(("blue_line", 0.2),))
+    with pytest.raises(InvalidArgumentError, match="group_threshold"):
+        LandmarkPointDecodeConfig(group_threshold=(("circle_point", 1.5),))
+    with pytest.raises(InvalidArgumentError, match="corroborate"):
+        LandmarkPointDecodeConfig(corroborate="nearby")
+
+
+def test_a_weak_peak_is_kept_only_when_an_anchor_of_its_group_lies_within_corroborate_px() -> None:
+    heat, off = _two_peak_outputs()  # faceoff_spot peak of 0.1 at (140, 240) in frame pixels
+    reg = np.array([[100, 200, 164, 264]])
+    cfg = LandmarkPointDecodeConfig(corroborated_threshold=0.1, corroborate_px=3.0)
+
+    def spots(anchor_uv: list[float], group: str) -> int:
+        a = LandmarkDetections(np.array([anchor_uv], np.float32), np.zeros(1, np.float32), np.array([group]))
+        d = decode_crops(heat, off, reg, 64, cfg, 1280, a)
+        assert (d.group == "circle_point").sum() == 2  # strong peaks unaffected
+        return int((d.group == "faceoff_spot").sum())
+
+    assert spots([141.5, 241.0], "faceoff_spot") == 1
+    assert spots([145.0, 240.0], "faceoff_spot") == 0  # too far
+    assert spots([140.0, 240.0], "centre_dot") == 0  # other group
+    assert len(decode_crops(heat, off, reg, 64, cfg, 1280)) == 2  # no anchors: threshold only
+    # the refiner's anchors follow `corroborate`
+    first = LandmarkDetections(np.array([[1.0, 2.0]], np.float32), np.ones(1, np.float32), np.array(["goalpost"]))
+    located = LandmarkDetections(np.array([[3.0, 4.0]], np.float32), np.zeros(1, np.float32), np.array(["centre_dot"]))
+    inp = FrameLandmarkInput(first, located=located)
+    ref = LandmarkPointRefiner(net=_tiny_net())
+    assert ref.anchors(inp) is None  # off by default
+    for mode, groups in (("located", ["centre_dot"]), ("first", ["goalpost"]), ("both", ["centre_dot", "goalpost"])):
+        ref.config = LandmarkPointDecodeConfig(corroborated_threshold=0.1, corroborate=mode)
+        a = ref.anchors(inp)
+        assert a is not None and a.group.tolist() == groups
+
+
+def test_fallback_merge_keeps_rinknets_point_where_the_refiner_found_none_of_its_group() -> None:
+    first = LandmarkDetections(np.array([[120.0, 230.0], [130.0, 240.0]], np.float32), np.array([0.9, 0.7], np.float32),
+                               np.array(["circle_point", "faceoff_spot"]))
+    refined = LandmarkDetections(np.array([[124.3, 230.6]], np.float32), np.array([0.8], np.float32), np.array(["circle_point"]))
+    reg = np.array([[100, 200, 164, 264]])
+    rep = merge_points(first, refined, reg, LandmarkPointDecodeConfig(), 1280)
+    assert rep.group.tolist() == ["circle_point"]
+    fb = merge_points(first, refined, reg, LandmarkPointDecodeConfig(merge="fallback"), 1280)
+    # the circle point has a refiner point 4.3 px away (replaced); the spot has none (kept)
+    assert sorted(fb.group.tolist()) == ["circle_point", "faceoff_spot"] and 120.0 not in fb.uv[:, 0].tolist()
+    fb2 = merge_points(first, refined, reg, LandmarkPointDecodeConfig(merge="fallback", fallback_px=4.0), 1280)
+    assert len(fb2) == 3
