@@ -59,11 +59,13 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def prepare(seed: int, cam: str, cache: Path, prep: Path, n_frames: int = 450,
-            source: str = "truth-boxes", video: bool = False) -> dict[str, Any]:
+            source: str = "truth-boxes", video: bool = False, cache_tag: str | None = None) -> dict[str, Any]:
     """One clip's inputs to find_impacts (cached pickle): tracks, H, velocities, truth.
 
     ``source``: ``truth-boxes`` or ``module:function`` (e.g.
     ``benchmarks.velocity_pipeline:pipeline_source``, the chain from pixels; needs ``video``).
+    ``cache_tag``: use the prepared clips of that code hash (e.g. ``5c610dbe``, round 4's tracker)
+    instead of the current ``source.cache_tag()``.
     """
     tag = "" if source == "truth-boxes" else "_" + hashlib.sha1(source.encode()).hexdigest()[:8]
     fn_obj = None
@@ -71,7 +73,9 @@ def prepare(seed: int, cam: str, cache: Path, prep: Path, n_frames: int = 450,
         mod, _, fn = source.partition(":")
         fn_obj = getattr(importlib.import_module(mod), fn)
         # a source whose output follows the current code (e.g. retrack_source) names that code's hash
-        if callable(getattr(fn_obj, "cache_tag", None)):
+        if cache_tag is not None:
+            tag += "_" + cache_tag
+        elif callable(getattr(fn_obj, "cache_tag", None)):
             tag += "_" + str(fn_obj.cache_tag())
     path = prep / f"game_{cam}_s{seed}_{n_frames}{tag}.pkl"
     if path.exists():
@@ -283,6 +287,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default with refine up to 20 frames and no boards stop candidates": {"H": "H", "refine_max_frames": 20,
                                                                            "boards_stop_candidates": False},
     "default with refine up to 15 frames": {"H": "H", "refine_max_frames": 15},
+    # round 5: the round-4 defaults, and the options not taken
+    "round-4 default": {"H": "H", "contact_frame": "carry"},
+    "round-4 default with the boards miss gate": {"H": "H", "contact_frame": "carry", "max_boards_miss_m": 0.4},
+    "default with the boards miss gate": {"H": "H", "max_boards_miss_m": 0.4},
+    "default with the closest contact frame": {"H": "H", "contact_frame": "closest"},
+    "default with the later contact frame for boards too": {"H": "H", "contact_frame": "later"},
+    "default with a 1 m/s closing gate": {"H": "H", "min_candidate_closing_mps": 1.0},
+    "default with a 1.5 m/s closing gate": {"H": "H", "min_candidate_closing_mps": 1.5},
+    "default with a 2-frame reach": {"H": "H", "contact_reach_frames": 2.0},
+    "default with a 1-frame reach": {"H": "H", "contact_reach_frames": 1.0},
 }
 
 
@@ -297,12 +311,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--video", action="store_true", help="render the mp4 too (pixel sources need it)")
     ap.add_argument("--variants", type=lambda s: s.split(","), default=None, help="names of VARIANTS to run")
     ap.add_argument("--tol", type=int, default=6, help="candidate ↔ truth contact frame tolerance")
+    ap.add_argument("--cache-tag", default=None,
+                    help="prepared clips of this retracking-code hash (e.g. 5c610dbe = round 4's tracker)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--no-closing", action="store_true", help="candidates only")
     ap.add_argument("--sweep", type=Path, default=None, help="sweep min_impulse_ratio, write the PR curve PNG here")
     args = ap.parse_args(argv)
     t0 = time.time()
-    clips = [prepare(s, cam, args.cache, args.prep, source=args.source, video=args.video)
+    clips = [prepare(s, cam, args.cache, args.prep, source=args.source, video=args.video, cache_tag=args.cache_tag)
              for s in args.seeds for cam in args.cameras]
     print(f"{len(clips)} clips prepared in {time.time() - t0:.0f} s", flush=True)
     variants = VARIANTS if args.variants is None else {k: VARIANTS[k] for k in args.variants}

@@ -132,6 +132,24 @@ class ImpactConfig:
     ``pre_loss``: loss of the pre-impact line fit (``huber``, default: occluded or
     mid-stride boxes pull the slope less; ``linear``: least squares; see
     :func:`pre_impact_velocity`).
+    ``min_candidate_closing_mps`` (None: ``min_closing_mps``): player–player candidates whose
+    closing velocity measured over the approach is below this are dropped (the search itself
+    still runs at ``min_closing_mps``; slow closings are mostly players skating side by side).
+    ``max_boards_miss_m`` (None, default, disables): boards candidates whose approach
+    carried forward (``refine_max_frames``) ends farther than this from the boards are dropped
+    (0.4 on the tuning seeds from pixels: precision 0.57 → 0.61 at equal recall, truth boxes
+    0.72 → 0.73; but on the held-out seeds from pixels it lost 3 of 40 found: off).
+    ``contact_frame``: a candidate's contact frame is where the approach carried forward
+    touches (``carry``, round 4), the closest frame of its run of near frames
+    (``closest``), the later of the two (``later``), or the later of the two for
+    player–player candidates and ``carry`` for boards ones (``later_pairs``, default: carried
+    forward from the run's first frame, a pair that slows into the hit touches too early;
+    tuning seeds from pixels recall +2, same figures as ``later``; a boards run's closest
+    frame lies after the contact, where the player rests on the boards; docs/benchmarks/impacts.md, round 5).
+    ``contact_reach_frames`` (0 disables): the player–player search also counts a frame as
+    near when the pair, closing at its current speed, would be within
+    ``contact_distance_m`` in this many frames (a 12 m/s closing covers 0.4 m a frame, so a
+    fast pair can skip the contact band between two sampled, smoothed frames).
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -174,8 +192,21 @@ class ImpactConfig:
     interpolated_rows: str = "search"
     stop_candidates: bool = False
     boards_stop_candidates: bool = True
+    min_candidate_closing_mps: float | None = None
+    max_boards_miss_m: float | None = None
+    contact_frame: str = "later_pairs"
+    contact_reach_frames: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.contact_reach_frames) and self.contact_reach_frames >= 0):
+            raise VelocityArgumentError("contact_reach_frames", self.contact_reach_frames, "a finite number ≥ 0")
+        if self.contact_frame not in ("carry", "closest", "later", "later_pairs"):
+            raise VelocityArgumentError("contact_frame", self.contact_frame, "carry, closest, later, later_pairs")
+        if self.min_candidate_closing_mps is not None and not (
+                math.isfinite(self.min_candidate_closing_mps) and self.min_candidate_closing_mps >= 0):
+            raise VelocityArgumentError("min_candidate_closing_mps", self.min_candidate_closing_mps, "None or ≥ 0")
+        if self.max_boards_miss_m is not None and not self.max_boards_miss_m > 0:
+            raise VelocityArgumentError("max_boards_miss_m", self.max_boards_miss_m, "None or > 0")
         if self.interpolated_rows not in ("search", "all"):
             raise VelocityArgumentError("interpolated_rows", self.interpolated_rows, "search, all")
         if not isinstance(self.pre_window_frames, int) or self.pre_window_frames < 2:
@@ -395,7 +426,7 @@ def _runs(frames: npt.NDArray[np.int64], dist: FloatArray, max_gap: int) -> list
 
 def player_contact_candidates(
     velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, chunk_frames: int = 2000,
-    boxes: pd.DataFrame | None = None,
+    boxes: pd.DataFrame | None = None, fps: float = 30.0,
 ) -> list[tuple[int, int, Any, Any]]:
     """(contact frame, first frame, track_a, track_b) of player–player contacts from the
     smoothed velocity table: a run of frames within ``contact_distance_m`` — or within
@@ -432,6 +463,9 @@ def player_contact_candidates(
             closing = ((pairs["vx_mps_a"].to_numpy() - pairs["vx_mps_b"].to_numpy()) * dx
                        + (pairs["vy_mps_a"].to_numpy() - pairs["vy_mps_b"].to_numpy()) * dy) / d
         near = d <= cfg.contact_distance_m
+        if cfg.contact_reach_frames > 0:
+            near |= d - np.clip(np.nan_to_num(closing), 0, None) * cfg.contact_reach_frames / fps \
+                <= cfg.contact_distance_m
         if use_boxes:
             ax1, ay1, ax2, ay2 = (pairs[f"{c}_a"].to_numpy(dtype=float) for c in ("x1", "y1", "x2", "y2"))
             bx1, by1, bx2, by2 = (pairs[f"{c}_b"].to_numpy(dtype=float) for c in ("x1", "y1", "x2", "y2"))
@@ -979,16 +1013,16 @@ def find_impacts(
             # the stop rules look for where the measurements stop, not the bridged rows
             cand_vel = cand_vel.merge(tr[["frame", "track_id", "interpolated"]], on=["frame", "track_id"], how="left")
         if cfg.player_candidates:
-            found = player_contact_candidates(cand_vel, meta, cfg, boxes=tracks)
+            found = player_contact_candidates(cand_vel, meta, cfg, boxes=tracks, fps=fps)
             if cfg.stop_candidates:
                 found += disappearance_candidates(cand_vel, meta, cfg, boxes=tracks)
-            for _, first, a, b in found:
+            for closest, first, a, b in found:
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": b, "kind": "player-player",
-                              "source": "candidate", "refine": True})
+                              "source": "candidate", "refine": True, "closest": closest})
         if cfg.boards_candidates:
-            for _, first, a in boards_contact_candidates(cand_vel, meta, rink, cfg, fps):
+            for closest, first, a in boards_contact_candidates(cand_vel, meta, rink, cfg, fps):
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": None, "kind": "player-boards",
-                              "source": "candidate", "refine": True})
+                              "source": "candidate", "refine": True, "closest": closest})
 
     impacts: list[dict[str, Any]] = []
     players: list[dict[str, Any]] = []
@@ -1021,6 +1055,9 @@ def find_impacts(
             dt = _time_to_contact(pre, s["b"] is not None, rink, cfg, fps)
             f = f_end + round(dt * fps)
             pre = {k: PreImpact(p.xy_m + p.v_mps * dt, p.v_mps, p.v_cov, p.n_frames) for k, p in pre.items()}
+            if "closest" in s and (cfg.contact_frame in ("closest", "later")
+                                   or (cfg.contact_frame == "later_pairs" and s["b"] is not None)):
+                f = int(s["closest"]) if cfg.contact_frame == "closest" else max(f, int(s["closest"]))
         if cfg.pre_method == "fit" and any(pre[k].n_frames < 2 for k in pre):
             continue
         coverage = float(np.mean([pre[k].n_frames for k in pre])) / (W + 1 if cfg.pre_method == "fit" else 2)
@@ -1060,6 +1097,12 @@ def find_impacts(
             rel = float(np.hypot(*pa.v_mps))
         if s["source"] == "candidate" and not closing >= cfg.min_closing_mps:
             continue  # measured over the approach, the pair (or the boards) is not closing
+        if s["source"] == "candidate" and s["b"] is not None and cfg.min_candidate_closing_mps is not None \
+                and not closing >= cfg.min_candidate_closing_mps:
+            continue  # a slow closing: mostly players skating side by side, not a hit
+        if s["source"] == "candidate" and s["kind"] == "player-boards" and cfg.max_boards_miss_m is not None \
+                and not dist <= cfg.max_boards_miss_m:
+            continue  # the approach carried forward never reaches the boards
         rho = math.nan
         if s["b"] is not None:
             rho = impulse_ratio(per_track[s["a"]][:2], per_track[s["b"]][:2], f_end, f, fps, W,
