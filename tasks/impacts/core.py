@@ -424,6 +424,18 @@ def _runs(frames: npt.NDArray[np.int64], dist: FloatArray, max_gap: int) -> list
     return [(int(frames[a]), int(frames[a + int(np.argmin(dist[a:b]))])) for a, b in itertools.pairwise(edges)]
 
 
+def _pair_geometry(pairs: pd.DataFrame) -> tuple[FloatArray, FloatArray]:
+    """(distance, closing speed) of the a → b rows of a frame-joined pair table (columns
+    ``x_m_a/b, y_m_a/b, vx_mps_a/b, vy_mps_a/b``); closing > 0 when approaching, NaN at d = 0."""
+    dx = pairs["x_m_b"].to_numpy(dtype=float) - pairs["x_m_a"].to_numpy(dtype=float)
+    dy = pairs["y_m_b"].to_numpy(dtype=float) - pairs["y_m_a"].to_numpy(dtype=float)
+    d = np.hypot(dx, dy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        closing = ((pairs["vx_mps_a"].to_numpy(dtype=float) - pairs["vx_mps_b"].to_numpy(dtype=float)) * dx
+                   + (pairs["vy_mps_a"].to_numpy(dtype=float) - pairs["vy_mps_b"].to_numpy(dtype=float)) * dy) / d
+    return d, closing
+
+
 def player_contact_candidates(
     velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, chunk_frames: int = 2000,
     boxes: pd.DataFrame | None = None, fps: float = 30.0,
@@ -456,12 +468,7 @@ def player_contact_candidates(
         if cfg.opposing_only:
             pairs = pairs[(pairs["team_a"] != pairs["team_b"]) & pairs["team_a"].isin(["light", "dark"])
                           & pairs["team_b"].isin(["light", "dark"])]
-        dx = pairs["x_m_b"].to_numpy() - pairs["x_m_a"].to_numpy()
-        dy = pairs["y_m_b"].to_numpy() - pairs["y_m_a"].to_numpy()
-        d = np.hypot(dx, dy)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            closing = ((pairs["vx_mps_a"].to_numpy() - pairs["vx_mps_b"].to_numpy()) * dx
-                       + (pairs["vy_mps_a"].to_numpy() - pairs["vy_mps_b"].to_numpy()) * dy) / d
+        d, closing = _pair_geometry(pairs)
         near = d <= cfg.contact_distance_m
         if cfg.contact_reach_frames > 0:
             near |= d - np.clip(np.nan_to_num(closing), 0, None) * cfg.contact_reach_frames / fps \
@@ -526,12 +533,7 @@ def disappearance_candidates(
                       & pairs["team_b"].isin(["light", "dark"])]
     if len(pairs) == 0:
         return []
-    dx = pairs["x_m_b"].to_numpy() - pairs["x_m_a"].to_numpy()
-    dy = pairs["y_m_b"].to_numpy() - pairs["y_m_a"].to_numpy()
-    d = np.hypot(dx, dy)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        closing = ((pairs["vx_mps_a"].to_numpy() - pairs["vx_mps_b"].to_numpy()) * dx
-                   + (pairs["vy_mps_a"].to_numpy() - pairs["vy_mps_b"].to_numpy()) * dy) / d
+    d, closing = _pair_geometry(pairs)
     keep = (d <= cfg.overlap_distance_m) & (closing >= cfg.min_closing_mps)
     if use_boxes:
         ax1, ay1, ax2, ay2 = (pairs[f"{c}_a"].to_numpy(dtype=float) for c in ("x1", "y1", "x2", "y2"))
