@@ -146,6 +146,7 @@ METHODS: dict[str, dict[str, Any]] = {
     "butter1.0Hz": {"method": "butter", "cutoff_hz": 1.0},
     "ours, bottom-centre foot": {"method": "kalman", "foot_point": "bottom_centre"},
     "ours, head-anchored foot": {"method": "kalman", "foot_point": "head_anchored"},
+    "ours, detector contact foot": {"method": "kalman", "foot_point": "contact"},
     "ours, no jump split": {"method": "kalman", "split_jump_m": None},
     "savgol31": {"method": "savgol", "window_frames": 31},
     "ours + Student-t process noise": {"method": "kalman", "process_dof": 3.0},

@@ -203,7 +203,8 @@ def analyze_chunk(
 
     Arrays in the file (F = frames in the chunk, N = detections, L = landmarks, K = inliers):
     ``frame`` (F,) int64; ``det_frame`` (N,), ``det_xyxy`` (N, 4), ``det_score`` (N,),
-    ``det_class_id`` (N,), ``class_names`` (C,); ``feat`` (N, D) float32;
+    ``det_class_id`` (N,), ``det_contact_uv`` (N, 2) the detector's ground-contact point (NaN
+    where it gives none), ``class_names`` (C,); ``feat`` (N, D) float32;
     ``lm_frame`` (L,), ``lm_uv`` (L, 2), ``lm_score`` (L,), ``lm_group`` (L,), ``lm_name`` (L,);
     ``hm_H`` (F, 3, 3) NaN where none, ``hm_n_landmarks`` / ``hm_n_inliers`` (F,),
     ``hm_rmse_m`` (F,), ``hm_reason`` (F,), ``hm_in_frame`` (K,), ``hm_uv`` / ``hm_xy`` (K, 2),
@@ -235,7 +236,7 @@ def analyze_chunk(
         static_mask = _static_mask
 
     F = job.stop - job.start
-    det: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "xyxy", "score", "cid", "feat")}
+    det: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "xyxy", "score", "cid", "contact", "feat")}
     lmk: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "score", "group", "name")}
     inl: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in ("frame", "uv", "xy", "names")}
     hm_H = np.full((F, 3, 3), np.nan)
@@ -271,6 +272,7 @@ def analyze_chunk(
                 det["xyxy"].append(d.xyxy)
                 det["score"].append(d.score)
                 det["cid"].append(d.class_id)
+                det["contact"].append(np.full((len(d), 2), np.nan, np.float32) if d.contact_uv is None else d.contact_uv)
                 if features_fn is not None and len(d):
                     det["feat"].append(np.asarray(features_fn(img, d), dtype=np.float32).reshape(len(d), -1))
         tick("features")
@@ -319,6 +321,7 @@ def analyze_chunk(
         "det_xyxy": _concat(det["xyxy"], (4,), np.float32),
         "det_score": _concat(det["score"], (), np.float32),
         "det_class_id": _concat(det["cid"], (), np.int32),
+        "det_contact_uv": _concat(det["contact"], (2,), np.float32),
         "class_names": np.asarray(class_names, dtype=str),
         "feat": np.concatenate(det["feat"]).astype(np.float32) if det["feat"] else np.zeros((0, 0), np.float32),
         "lm_frame": _concat(lmk["frame"], (), np.int64),
@@ -441,9 +444,14 @@ def detections_from_chunks(arrays: Mapping[str, npt.NDArray[Any]]) -> tuple[list
     names = tuple(arrays["class_names"].tolist()) or PERSON_CLASSES
     feat = arrays["feat"]
     rows = _split_by_frame(arrays["det_frame"], arrays["frame"])
+    # chunks written before the contact point existed have no det_contact_uv
+    contact = arrays.get("det_contact_uv")
     dets, feats = [], []
     for sel in rows:
-        dets.append(Detections(arrays["det_xyxy"][sel], arrays["det_score"][sel], arrays["det_class_id"][sel], names))
+        c = None if contact is None else contact[sel]
+        if c is not None and not np.isfinite(c).all():
+            c = None
+        dets.append(Detections(arrays["det_xyxy"][sel], arrays["det_score"][sel], arrays["det_class_id"][sel], names, c))
         feats.append(feat[sel] if feat.size else np.zeros((len(sel), 0), np.float32))
     return dets, feats
 

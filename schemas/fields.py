@@ -169,8 +169,17 @@ _F = [
     ),
     Field("role", "string", "", "Person role.", True, ROLE_VALUES),
     Field("team", "string", "", "Jersey team ('none' for referees).", True, TEAM_VALUES),
-    Field("foot_u_px", "float32", "px", "Foot point (bottom centre of the box), horizontal."),
-    Field("foot_v_px", "float32", "px", "Foot point (bottom centre of the box), vertical."),
+    Field("foot_u_px", "float32", "px", "Foot point (see foot_source), horizontal."),
+    Field("foot_v_px", "float32", "px", "Foot point (see foot_source), vertical."),
+    Field(
+        "foot_source",
+        "string",
+        "",
+        "Where the foot point comes from: 'detector' (the detector's ground-contact estimate) or "
+        "'box' (bottom centre of the box).",
+        True,
+        ("detector", "box"),
+    ),
     Field(
         "x_m",
         "float64",

@@ -131,6 +131,7 @@ TABLES: dict[str, Table] = {
                 "score",
                 "foot_u_px",
                 "foot_v_px",
+                "foot_source",
                 "x_m",
                 "y_m",
                 "is_interpolated",

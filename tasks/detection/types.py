@@ -48,12 +48,16 @@ class Detections:
         score: (N,) float32 in [0, 1].
         class_id: (N,) int32, index into ``class_names``.
         class_names: the class vocabulary (default :data:`PERSON_CLASSES`).
+        contact_uv: (N, 2) float32 pixel point where the detector puts the skater's ground
+            contact (the point under the body on the ice), or None when the detector does not
+            estimate it (then :attr:`foot_uv` is the box's bottom-centre).
     """
 
     xyxy: npt.NDArray[np.float32]
     score: npt.NDArray[np.float32]
     class_id: npt.NDArray[np.int32]
     class_names: tuple[str, ...] = PERSON_CLASSES
+    contact_uv: npt.NDArray[np.float32] | None = None
 
     def __post_init__(self) -> None:
         xyxy = np.asarray(self.xyxy, dtype=np.float32).reshape(-1, 4)
@@ -68,6 +72,13 @@ class Detections:
             raise DetectionError(
                 f"class_id out of range 0..{len(self.class_names) - 1}: {sorted(set(cid.tolist()))}"
             )
+        if self.contact_uv is not None:
+            contact = np.asarray(self.contact_uv, dtype=np.float32).reshape(-1, 2)
+            if len(contact) != len(xyxy):
+                raise DetectionError(f"Detections contact_uv has {len(contact)} rows for {len(xyxy)} boxes")
+            if not np.isfinite(contact).all():
+                raise DetectionError("Detections contact_uv must be finite (omit it: None)")
+            object.__setattr__(self, "contact_uv", contact)
         object.__setattr__(self, "xyxy", xyxy)
         object.__setattr__(self, "score", score)
         object.__setattr__(self, "class_id", cid)
@@ -101,7 +112,8 @@ class Detections:
 
     def __getitem__(self, index: npt.ArrayLike | slice) -> Detections:
         idx = index if isinstance(index, slice) else np.asarray(index)
-        return Detections(self.xyxy[idx], self.score[idx], self.class_id[idx], self.class_names)
+        contact = None if self.contact_uv is None else self.contact_uv[idx]
+        return Detections(self.xyxy[idx], self.score[idx], self.class_id[idx], self.class_names, contact)
 
     @property
     def names(self) -> npt.NDArray[np.str_]:
@@ -120,7 +132,10 @@ class Detections:
 
     @property
     def foot_uv(self) -> npt.NDArray[np.float32]:
-        """(N, 2) bottom-centre of each box (the published skate-contact estimate)."""
+        """(N, 2) foot point per box: the detector's :attr:`contact_uv` when it gives one, else
+        the bottom-centre of the box (the published skate-contact estimate)."""
+        if self.contact_uv is not None:
+            return self.contact_uv
         return np.stack([(self.xyxy[:, 0] + self.xyxy[:, 2]) / 2, self.xyxy[:, 3]], axis=1)
 
 

@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 COLUMNS = ["frame", "track_id", "player_id", "team", "role", "x1", "y1", "x2", "y2", "score",
-           "foot_u_px", "foot_v_px", "x_m", "y_m", "interpolated"]
+           "foot_u_px", "foot_v_px", "foot_source", "x_m", "y_m", "interpolated"]
 
 
 def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[np.float32] | None] | None,
@@ -68,7 +68,8 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         if Hs.shape != (F, 3, 3):
             raise TrackingInputError("H", f"shape ({F}, 3, 3)", Hs.shape)
     tracker = RinkTracker(fps, config)
-    cols: dict[str, list[npt.NDArray]] = {k: [] for k in ("frame", "track_id", "det", "xyxy", "score", "role", "team")}
+    cols: dict[str, list[npt.NDArray]] = {k: [] for k in ("frame", "track_id", "det", "xyxy", "score", "role", "team",
+                                                           "contact")}
     feat_rows: list[npt.NDArray[np.float64]] = []
     confirmed: set[int] = set()
     for f in range(F):
@@ -87,6 +88,8 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         cols["score"].append(det.score[sel].astype(float))
         cols["role"].append(det.role[sel])
         cols["team"].append(det.team[sel])
+        cols["contact"].append(np.full((len(sel), 2), np.nan) if det.contact_uv is None
+                               else det.contact_uv[sel].astype(float))
         if fe is not None:
             feat_rows.append(np.asarray(fe, dtype=float)[sel])
     counters = dict(tracker.counters)
@@ -96,11 +99,14 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         return out
 
     xyxy = np.concatenate(cols["xyxy"])
+    contact = np.concatenate(cols["contact"])
     df = pd.DataFrame({
         "frame": np.concatenate(cols["frame"]).astype(np.int64),
         "track_id": np.concatenate(cols["track_id"]).astype(np.int64),
         "x1": xyxy[:, 0], "y1": xyxy[:, 1], "x2": xyxy[:, 2], "y2": xyxy[:, 3],
         "score": np.concatenate(cols["score"]),
+        # the detector's ground-contact point as an offset from the box's bottom-centre (NaN: none)
+        "_cdu": contact[:, 0] - (xyxy[:, 0] + xyxy[:, 2]) / 2, "_cdv": contact[:, 1] - xyxy[:, 3],
         "_role": np.concatenate(cols["role"]), "_team": np.concatenate(cols["team"]),
     })
     feats = np.concatenate(feat_rows) if feat_rows and len(feat_rows) == len(cols["frame"]) else None
@@ -136,9 +142,15 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         df = interpolate_gaps(df, max(1, round(max_interp_s * fps)), Hs)
         counters["rows_interpolated"] = int(df["interpolated"].sum())
 
-    # foot point and rink position
-    df["foot_u_px"] = (df["x1"] + df["x2"]) / 2
-    df["foot_v_px"] = df["y2"]
+    # foot point (the detector's contact point where it gives one, else the bottom-centre) and
+    # rink position
+    du = df["_cdu"].to_numpy(float)
+    dv = df["_cdv"].to_numpy(float)
+    has = np.isfinite(du) & np.isfinite(dv)
+    df["foot_u_px"] = (df["x1"] + df["x2"]) / 2 + np.where(has, du, 0.0)
+    df["foot_v_px"] = df["y2"] + np.where(has, dv, 0.0)
+    df["foot_source"] = np.where(has, "detector", "box")
+    counters["rows_detector_contact"] = int(has.sum())
     df["x_m"] = np.nan
     df["y_m"] = np.nan
     for f, idx in df.groupby("frame").indices.items():
@@ -181,6 +193,7 @@ def interpolate_gaps(df: pd.DataFrame, max_gap_frames: int, H: FloatArray | None
         if len(gaps) == 0:
             continue
         box = g[["x1", "y1", "x2", "y2"]].to_numpy(float)
+        off = g[["_cdu", "_cdv"]].to_numpy(float) if "_cdu" in g else None
         for k in gaps:
             a, b = fr[k], fr[k + 1]
             missing = np.arange(a + 1, b)
@@ -198,10 +211,14 @@ def interpolate_gaps(df: pd.DataFrame, max_gap_frames: int, H: FloatArray | None
                             bw = boxes[r, 2] - boxes[r, 0]
                             bh = boxes[r, 3] - boxes[r, 1]
                             boxes[r] = [uv[0] - bw / 2, uv[1] - bh, uv[0] + bw / 2, uv[1]]
-            new.append(pd.DataFrame({"frame": missing, "track_id": tid, "x1": boxes[:, 0], "y1": boxes[:, 1],
-                                     "x2": boxes[:, 2], "y2": boxes[:, 3], "score": 0.0,
-                                     "role": g["role"].iloc[0], "team": g["team"].iloc[0],
-                                     "interpolated": True}))
+            rows = pd.DataFrame({"frame": missing, "track_id": tid, "x1": boxes[:, 0], "y1": boxes[:, 1],
+                                 "x2": boxes[:, 2], "y2": boxes[:, 3], "score": 0.0,
+                                 "role": g["role"].iloc[0], "team": g["team"].iloc[0],
+                                 "interpolated": True})
+            if off is not None:  # the contact offset from the bottom-centre, linearly (NaN if an end has none)
+                o = (1 - w) * off[k] + w * off[k + 1]
+                rows["_cdu"], rows["_cdv"] = o[:, 0], o[:, 1]
+            new.append(rows)
     if not new:
         return df
     return pd.concat([df, *new], ignore_index=True).sort_values(["frame", "track_id"], ignore_index=True)

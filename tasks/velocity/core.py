@@ -444,8 +444,10 @@ def estimate_velocities(
         foot_point: None (default: ``centre_height`` with ``H``, else the table's x_m / y_m),
             ``bottom_centre`` (published), ``robust`` (stride-compensated),
             ``head_anchored`` (box top + the track's box height, averaged with the bottom;
-            :func:`tasks.velocity.positions.head_anchored_foot_points`) or ``tracker`` (the
-            table's foot_u_px / foot_v_px).
+            :func:`tasks.velocity.positions.head_anchored_foot_points`), ``tracker`` (the
+            table's foot_u_px / foot_v_px) or ``contact`` (the table's foot point on rows
+            whose ``foot_source`` is ``detector`` — the detector's ground-contact estimate —
+            and ``centre_height`` on the others).
         pixel_noise: ``fixed`` — isotropic ``sigma_px`` for every foot point; ``track`` — per
             track, σ_u and σ_v (px) measured from the foot points' own second differences
             (:func:`pixel_noise_px`, at least ``sigma_floor_px``), so the measurement
@@ -511,21 +513,28 @@ def estimate_velocities(
                 _check_columns(g, ("foot_u_px", "foot_v_px"), "tracks (foot_point='tracker')")
                 uv = g[["foot_u_px", "foot_v_px"]].to_numpy(dtype=float)
             else:
+                box_point = "centre_height" if foot_point == "contact" else foot_point
                 _check_columns(g, ("x1", "y1", "x2", "y2"), f"tracks (foot_point='{foot_point}')")
                 boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
                 ok = np.isfinite(boxes).all(axis=1)
                 if skip_interpolated and "interpolated" in g.columns:
                     ok &= ~g["interpolated"].fillna(False).to_numpy(dtype=bool)
                 uv = np.full((len(g), 2), np.nan)
-                if foot_point in _HISTORY_FOOT_POINTS and ok.any():
+                if box_point in _HISTORY_FOOT_POINTS and ok.any():
                     # the box-height history runs over every finite box, cut ones included
-                    uv[ok] = foot_points(boxes[ok], foot_point)
+                    uv[ok] = foot_points(boxes[ok], box_point)
                 if image_wh is not None:
                     ok &= ~_cut_by_border(boxes, image_wh, border_px)
-                if foot_point in _HISTORY_FOOT_POINTS:
+                if box_point in _HISTORY_FOOT_POINTS:
                     uv[~ok] = np.nan
                 elif ok.any():
-                    uv[ok] = foot_points(boxes[ok], foot_point)
+                    uv[ok] = foot_points(boxes[ok], box_point)
+                if foot_point == "contact" and "foot_source" in g.columns:
+                    # the detector's ground-contact point where it gave one (same row mask)
+                    _check_columns(g, ("foot_u_px", "foot_v_px"), "tracks (foot_point='contact')")
+                    det_uv = g[["foot_u_px", "foot_v_px"]].to_numpy(dtype=float)
+                    use = ok & (g["foot_source"].to_numpy() == "detector") & np.isfinite(det_uv).all(axis=1)
+                    uv[use] = det_uv[use]
             Hf = Hs[fr]
             xy = project_points(Hf, uv)
             J = homography_jacobian(Hf, uv)

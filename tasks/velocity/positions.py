@@ -30,7 +30,7 @@ from tasks.velocity.errors import VelocityArgumentError as InvalidArgumentError
 
 FloatArray = npt.NDArray[np.float64]
 FootPoint = Literal["bottom_centre", "robust", "head_anchored", "centre_height"]
-FOOT_POINTS: tuple[str, ...] = ("bottom_centre", "robust", "head_anchored", "centre_height", "tracker")
+FOOT_POINTS: tuple[str, ...] = ("bottom_centre", "robust", "head_anchored", "centre_height", "tracker", "contact")
 
 
 def bottom_centre(xyxy: npt.ArrayLike) -> FloatArray:
@@ -150,7 +150,7 @@ def centre_height_foot_points(
 
 def foot_points(xyxy: npt.ArrayLike, method: str = "bottom_centre", window: int = 15) -> FloatArray:
     """(N, 4) boxes of one track (frame order) → (N, 2) foot points by the named method
-    (:data:`FOOT_POINTS` except ``tracker``, which reads the tracks table's own columns)."""
+    (:data:`FOOT_POINTS` except ``tracker`` and ``contact``, which read the tracks table's own columns)."""
     if method == "bottom_centre":
         return bottom_centre(xyxy)
     if method == "robust":
