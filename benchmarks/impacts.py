@@ -11,6 +11,14 @@ MAE against the oracle's closing velocity (``impacts.parquet``). Candidates: rec
 scripted impacts, precision over all candidates against all truth impacts (scripted or not),
 same pair (boards: same player), contact frame within ``--tol`` frames.
 
+Recall is reported over all scripted impacts, over the "observable" ones (every player has
+≥ 6 track rows in the 20 frames up to contact) and over those "in view" (every player is in the
+picture, oracle visibility ≥ 0.3, on ≥ 6 of those frames: :func:`in_view`, independent of the
+pipeline). ``--diagnose CSV`` says, per scripted impact, which stage lost it (:func:`diagnose`).
+``truth_contact_source`` (and its 1 px / 3 px noisy variants) gives the truth-boxes rows with the
+oracle's true contact point as the tracks' foot point (run with ``foot_point="tracker"``
+variants): the ceiling of a contact-point detector (docs/benchmarks/impacts.md, round 6).
+
 Tune on seeds 9101–9116, report on the held-out seeds 9201–9212:
 
     .venv/bin/python benchmarks/impacts.py --seeds 9101-9116            # tuning
@@ -36,7 +44,14 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.velocity import ensure_clip, run_estimators, truth_boxes_source  # noqa: E402
+from benchmarks.velocity import (  # noqa: E402
+    ClipInput,
+    _noisy_homographies,
+    _tracks_from_objects,
+    ensure_clip,
+    run_estimators,
+    truth_boxes_source,
+)
 from tasks.impacts import find_impacts  # noqa: E402
 from tasks.rink import RinkTemplate  # noqa: E402
 from tasks.synth.config import ClipConfig  # noqa: E402
@@ -104,6 +119,69 @@ def prepare(seed: int, cam: str, cache: Path, prep: Path, n_frames: int = 450,
     return out
 
 
+def truth_contact_source(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                         box_sigma_px: float = 1.5, lm_sigma_px: float = 1.0, min_visibility: float = 0.3,
+                         exact_h: bool = True, contact_sigma_px: float = 0.0) -> ClipInput:
+    """The truth-boxes rows (``benchmarks/velocity.py:truth_boxes_source``: same rng draws, same
+    visible rows, same noisy boxes) but each row's foot point (``foot_u_px`` / ``foot_v_px``) is
+    the oracle's true skate contact point and H the exact homographies (``exact_h``; else the
+    same landmark-fitted H as truth boxes). With ``find_impacts(..., foot_point="tracker")`` it
+    is the ceiling of a perfect contact-point detector with perfect identities; with the
+    default (``boxes``) it gives the truth-boxes figures on exact H."""
+    truth = load_truth(truth_dir)
+    H_fit, rmse = _noisy_homographies(truth, rng, lm_sigma_px)  # drawn first, as truth_boxes_source
+    H = truth.homographies() if exact_h else H_fit
+    obj = truth.objects[(truth.objects["visibility"] >= min_visibility) & np.isfinite(truth.objects["x1"])]
+    obj = obj[obj["role"] != "referee"].sort_values(["object_id", "frame"]).reset_index(drop=True)
+    boxes = obj[["x1", "y1", "x2", "y2"]].to_numpy(float) + rng.normal(0, box_sigma_px, (len(obj), 4))
+    uv = obj[["foot_u_px", "foot_v_px"]].to_numpy(float)
+    if contact_sigma_px > 0:  # drawn after the boxes, so boxes and H stay those of truth boxes
+        uv = uv + rng.normal(0, contact_sigma_px, uv.shape)
+    return ClipInput(_tracks_from_objects(obj, uv, boxes, H), H, None if exact_h else rmse,
+                     (int(truth.meta["width"]), int(truth.meta["height"])))
+
+
+def truth_contact_noisy_source(truth_dir: Path, video: Path | None, rng: np.random.Generator) -> ClipInput:
+    """:func:`truth_contact_source` with N(0, 3 px) per axis on the contact points (a
+    contact-point detector's jitter, independent per frame)."""
+    return truth_contact_source(truth_dir, video, rng, contact_sigma_px=3.0)
+
+
+def truth_contact_1px_source(truth_dir: Path, video: Path | None, rng: np.random.Generator) -> ClipInput:
+    """:func:`truth_contact_source` with N(0, 1 px) per axis on the contact points."""
+    return truth_contact_source(truth_dir, video, rng, contact_sigma_px=1.0)
+
+
+def truth_contact_2px_source(truth_dir: Path, video: Path | None, rng: np.random.Generator) -> ClipInput:
+    """:func:`truth_contact_source` with N(0, 2 px) per axis on the contact points."""
+    return truth_contact_source(truth_dir, video, rng, contact_sigma_px=2.0)
+
+
+def truth_contact_fit_h_source(truth_dir: Path, video: Path | None, rng: np.random.Generator) -> ClipInput:
+    """:func:`truth_contact_source` on the landmark-fitted H of truth boxes (not the exact one)."""
+    return truth_contact_source(truth_dir, video, rng, exact_h=False)
+
+
+def retrack_merge_source(truth_dir: Path, video: Path | None, rng: np.random.Generator) -> ClipInput:
+    """``benchmarks.velocity_pipeline:retrack_source`` with the tracker's merge-aware update on
+    (``TrackerConfig(merge_iou=0.5, merge_team_cost=1.0)``, the best tuning row of
+    docs/benchmarks/tracking.md; default off): at a contact the box covering both players goes
+    to the track whose team matches it and the hidden player's track is predicted through."""
+    from benchmarks.velocity_pipeline import retrack_source
+    from tasks.tracking.tracker import TrackerConfig
+
+    return retrack_source(truth_dir, video, rng, config=TrackerConfig(merge_iou=0.5, merge_team_cost=1.0))
+
+
+def _retrack_tag() -> str:
+    from benchmarks.velocity_pipeline import retrack_tag
+
+    return retrack_tag()
+
+
+retrack_merge_source.cache_tag = _retrack_tag  # type: ignore[attr-defined]
+
+
 def _key(a: Any, b: Any) -> tuple[int, int]:
     a, b = int(a), (-1 if pd.isna(b) else int(b))
     return (min(a, b), max(a, b)) if b >= 0 else (a, -1)
@@ -134,6 +212,28 @@ def observable(tracks: pd.DataFrame, timp: pd.DataFrame, window: int = 20, need:
     return out
 
 
+def in_view(objects: pd.DataFrame, timp: pd.DataFrame, window: int = 20, need: int = 6,
+            min_visibility: float = 0.3) -> list[bool]:
+    """Per truth impact: every player involved is in the picture (oracle visibility ≥
+    ``min_visibility``) on ≥ ``need`` of the ``window`` + 1 frames up to contact — the
+    pipeline-independent denominator of "recall in view" (round 6): an impact off the picture
+    (e.g. a panning camera's opening collision, scripted before the camera turns to it) cannot
+    be measured by any method from this video. :func:`observable` instead asks the tracks,
+    so its denominator shrinks when the chain loses a visible player."""
+    vis = objects[objects["visibility"] >= min_visibility]
+    seen = {int(t): g.to_numpy() for t, g in vis.groupby("object_id")["frame"]}
+    out = []
+    for r in timp.itertuples():
+        ok = True
+        for oid in (r.object_a, r.object_b):
+            if oid < 0:
+                continue
+            f = seen.get(int(oid), np.zeros(0, dtype=np.int64))
+            ok &= int(((f >= r.frame - window) & (f <= r.frame)).sum()) >= need
+        out.append(bool(ok))
+    return out
+
+
 def upstream_events(clip: str, scripted: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame({
         "event_id": [f"t{i}" for i in range(len(scripted))], "game_id": clip,
@@ -150,7 +250,7 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
     res: dict[str, Any] = {}
     for name, kw in variants.items():
         rows: list[dict[str, Any]] = []
-        tp = nc = found = n_scr = n_obs = found_obs = 0
+        tp = nc = found = n_scr = n_obs = found_obs = n_view = found_view = 0
         cand_rows: list[pd.DataFrame] = []
         t0 = time.perf_counter()
         for c in clips:
@@ -178,6 +278,9 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
                 obs = observable(c["tracks"], timp)
                 n_obs += sum(o for o, sc in zip(obs, m["t_scripted"], strict=True) if sc)
                 found_obs += sum(f for f, o, sc in zip(m["t_found"], obs, m["t_scripted"], strict=True) if sc and o)
+                view = in_view(c["objects"], timp)
+                n_view += sum(v for v, sc in zip(view, m["t_scripted"], strict=True) if sc)
+                found_view += sum(f for f, v, sc in zip(m["t_found"], view, m["t_scripted"], strict=True) if sc and v)
                 ratio = cand.attrs.get("impulse_ratio", {})
                 cand_rows.append(cand.assign(clip=c["clip"], hit=m["c_hit"],
                                              impulse_ratio=[ratio.get(i, np.nan) for i in cand["impact_id"]]))
@@ -200,11 +303,123 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
             out["candidates"] = {"recall": found / max(n_scr, 1), "found": found, "n_scripted": n_scr,
                                  "recall_observable": found_obs / max(n_obs, 1), "found_observable": found_obs,
                                  "n_observable": n_obs,
+                                 "recall_in_view": found_view / max(n_view, 1), "found_in_view": found_view,
+                                 "n_in_view": n_view,
                                  "precision": tp / max(nc, 1), "tp": tp, "n_cand": nc}
         out["closing_rows"] = cr
         out["cand_rows"] = pd.concat(cand_rows, ignore_index=True) if cand_rows else pd.DataFrame()
         res[name] = out
     return res
+
+
+def diagnose(clips: list[dict[str, Any]], kw: dict[str, Any], cache: Path, tol: int = 6, window: int = 20,
+             need: int = 6) -> pd.DataFrame:
+    """One row per scripted truth impact: found or not, and per player (a, b) what the chain
+    saw over the ``window`` frames up to contact: truth-visible rows (visibility ≥ 0.3), raw
+    detections matching the truth box (IoU ≥ 0.5, from the chain cache's ``chunks.npz`` where
+    there is one), frames with a stabilised H, measured and interpolated track rows, the
+    track's first frame, and whether a measured row lies within 2 frames of contact; plus the
+    nearest same-pair candidate of the variant (``kw``) and of the same variant with every
+    candidate filter off."""
+    relaxed = {**kw, "min_impulse_ratio": 0.0, "max_miss_distance_m": None, "refine_max_frames": 30}
+    rows: list[dict[str, Any]] = []
+    for c in clips:
+        rink = RinkTemplate.from_dict(c["rink"])
+        timp = c["impacts"]
+        kw2 = {k: (c["H"] if v == "H" else v) for k, v in kw.items()}
+        kw3 = {k: (c["H"] if v == "H" else v) for k, v in relaxed.items()}
+        cand, _ = find_impacts(c["tracks"], c["vel"], FPS, rink, None, game_id=c["clip"], **kw2)
+        cand_r, _ = find_impacts(c["tracks"], c["vel"], FPS, rink, None, game_id=c["clip"], **kw3)
+        m = match_candidates(cand, timp, tol)
+        obs = observable(c["tracks"], timp, window, need)
+        det = _chunk_detections(c["clip"], cache)
+        tdir = cache / f"{c['clip']}.truth"
+        obj = load_truth(tdir).objects if tdir.exists() else c["objects"].assign(x1=np.nan, y1=np.nan, x2=np.nan,
+                                                                                   y2=np.nan)
+        Hok = np.isfinite(np.asarray(c["H"], float)).all(axis=(1, 2))
+        tr = c["tracks"]
+        for j, r in enumerate(timp.itertuples()):
+            if not r.scripted:
+                continue
+            f = int(r.frame)
+            key = _key(r.object_a, r.object_b)
+            row: dict[str, Any] = {"clip": c["clip"], "frame": f, "kind": r.kind, "a": int(r.object_a),
+                                   "b": int(r.object_b), "closing_true": float(r.closing_velocity_mps),
+                                   "found": bool(m["t_found"][j]), "observable": bool(obs[j]),
+                                   "H_rows": int(Hok[max(0, f - window):f + 1].sum())}
+            for name, cc in (("cand", cand), ("relaxed", cand_r)):
+                same = [int(x.frame) - f for x in cc.itertuples() if _key(x.track_a, x.track_b) == key]
+                row[f"{name}_offset"] = min(same, key=abs) if same else None
+            for side, oid in (("a", r.object_a), ("b", r.object_b)):
+                if oid < 0:
+                    continue
+                o = obj[(obj["object_id"] == oid) & (obj["frame"] >= f - window) & (obj["frame"] <= f)]
+                vis = o[(o["visibility"] >= 0.3) & np.isfinite(o["x1"])]
+                row[f"{side}_vis"] = len(vis)
+                if det is not None and len(vis):
+                    n_det = 0
+                    for vr in vis.itertuples():
+                        d = det.get(int(vr.frame))
+                        if d is not None and len(d):
+                            tb = np.array([[vr.x1, vr.y1, vr.x2, vr.y2]], float)
+                            n_det += int(_iou_1n(tb, d).max() >= 0.5)
+                    row[f"{side}_det"] = n_det
+                g = tr[(tr["track_id"] == oid)]
+                interp = g["interpolated"].fillna(False).astype(bool) if "interpolated" in g else pd.Series(False, g.index)
+                w = (g["frame"] >= f - window) & (g["frame"] <= f)
+                row[f"{side}_trk"] = int((w & ~interp).sum())
+                row[f"{side}_interp"] = int((w & interp).sum())
+                row[f"{side}_first"] = int(g["frame"].min()) if len(g) else None
+                near = g[~interp & (g["frame"] - f).abs().le(2)]
+                row[f"{side}_at_contact"] = bool(len(near))
+            row["why"] = _why_missed(row, need, tol)
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _why_missed(row: dict[str, Any], need: int, tol: int) -> str:
+    """The first stage of the chain that lost a scripted impact (a :func:`diagnose` row)."""
+    if row["found"]:
+        return "found"
+    sides = ["a"] + (["b"] if row["b"] >= 0 else [])
+    if any(row.get(f"{s}_vis", 0) < need for s in sides):
+        return "not in view"
+    if any(row.get(f"{s}_det", need) < need for s in sides):
+        return "detector"
+    if any(row.get(f"{s}_trk", 0) + row.get(f"{s}_interp", 0) < need for s in sides):
+        return "tracking / identity"
+    rel = row.get("relaxed_offset")
+    if rel is not None and abs(rel) <= tol:
+        return "filtered (pairs: impulse ratio / miss distance; boards: refine > 10 frames)"
+    if not all(row.get(f"{s}_at_contact", False) for s in sides):
+        return "gap at contact"
+    if rel is not None:
+        return "candidate off in time"
+    return "no candidate"
+
+
+def _iou_1n(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    x1 = np.maximum(a[:, 0], b[:, 0])
+    y1 = np.maximum(a[:, 1], b[:, 1])
+    x2 = np.minimum(a[:, 2], b[:, 2])
+    y2 = np.minimum(a[:, 3], b[:, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+    return np.asarray(inter / np.maximum(area, 1e-9), float)
+
+
+def _chunk_detections(clip: str, cache: Path) -> dict[int, np.ndarray] | None:
+    """frame → (N, 4) raw detector boxes of a clip from its chain-cache entry (None: no entry)."""
+    import os
+
+    root = Path(os.environ.get("RINKFLOW_CHAIN_CACHE", ROOT / "data" / "bench" / "velocity" / "chain"))
+    found = sorted((d for d in root.glob(f"{clip}.default.*") if (d / "chunks.npz").exists()),
+                   key=lambda d: d.stat().st_mtime)
+    if not found:
+        return None
+    with np.load(found[-1] / "chunks.npz") as z:
+        fr, xy = z["det_frame"], z["det_xyxy"].astype(float)
+    return {int(k): xy[fr == k] for k in np.unique(fr)}
 
 
 def sweep_impulse_ratio(cand_rows: pd.DataFrame, n_scripted: int,
@@ -261,7 +476,8 @@ def print_results(res: dict[str, Any]) -> None:
         c = out.get("candidates")
         if c:
             parts.append(f"cand recall {c['recall']:.2f} ({c['found']}/{c['n_scripted']}; observable "
-                         f"{c['recall_observable']:.2f} = {c['found_observable']}/{c['n_observable']}) "
+                         f"{c['recall_observable']:.2f} = {c['found_observable']}/{c['n_observable']}; in view "
+                         f"{c['recall_in_view']:.2f} = {c['found_in_view']}/{c['n_in_view']}) "
                          f"precision {c['precision']:.2f} ({c['tp']}/{c['n_cand']})")
         parts.append(f"[{out['seconds']:.0f} s]")
         print(" | ".join(parts), flush=True)
@@ -297,6 +513,52 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default with a 1.5 m/s closing gate": {"H": "H", "min_candidate_closing_mps": 1.5},
     "default with a 2-frame reach": {"H": "H", "contact_reach_frames": 2.0},
     "default with a 1-frame reach": {"H": "H", "contact_reach_frames": 1.0},
+    # round 6: the tracks' own foot points (a contact-point detector, or the oracle's through
+    # truth_contact_source), and the pre-impact fit / window / closing-model decomposition
+    # (the tuning runs were made with position_bias_m 0.4 for every foot point: the rows below say so)
+    "default with tracker foot points": {"H": "H", "foot_point": "tracker"},  # position_bias_m None → 0.1
+    "tracker foot points: position bias 0.4": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4},
+    "tracker foot points: window 10": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_window_frames": 10},
+    "tracker foot points: window 15": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_window_frames": 15},
+    "tracker foot points: window 30": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_window_frames": 30},
+    "tracker foot points: parabola": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_order": 2},
+    "tracker foot points: least squares": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_loss": "linear"},
+    "tracker foot points: forward CA Kalman": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_method": "forward"},
+    "tracker foot points: impact-parameter closing": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4,
+                                                       "closing_method": "impact_parameter"},
+    "tracker foot points: line-of-centres closing": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "closing_method": "positions"},
+    "tracker foot points: no position bias": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.0},
+    "tracker foot points: position bias 0.1": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.1},
+    "tracker foot points: position bias 0.2": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.2},
+    "default: miss distance 1.0": {"H": "H", "max_miss_distance_m": 1.0},
+    "default: miss distance 1.2": {"H": "H", "max_miss_distance_m": 1.2},
+    "default: impulse ratio 0.6": {"H": "H", "min_impulse_ratio": 0.6},
+    "default: impulse ratio 0.7": {"H": "H", "min_impulse_ratio": 0.7},
+    "default: contact distance 1.1": {"H": "H", "contact_distance_m": 1.1},
+    "default: candidate window 9": {"H": "H", "candidate_window_frames": 9},
+    "default: candidate window 11": {"H": "H", "candidate_window_frames": 11},
+    "default: miss 1.2 + candidate window 11": {"H": "H", "max_miss_distance_m": 1.2, "candidate_window_frames": 11},
+    "default: position bias 0.2": {"H": "H", "position_bias_m": 0.2},
+    "default: position bias 0.0": {"H": "H", "position_bias_m": 0.0},
+    "default: forward CA Kalman + position bias 0.2": {"H": "H", "pre_method": "forward", "position_bias_m": 0.2},
+    "tracker foot points: forward CA Kalman + position bias 0.1": {"H": "H", "foot_point": "tracker",
+                                                                    "pre_method": "forward", "position_bias_m": 0.1},
+    "tracker foot points: forward CA Kalman + no position bias": {"H": "H", "foot_point": "tracker",
+                                                                   "pre_method": "forward", "position_bias_m": 0.0},
+    "tracker foot points: forward CA Kalman + line-of-centres": {"H": "H", "foot_point": "tracker",
+                                                                  "pre_method": "forward", "closing_method": "positions"},
+    "tracker foot points: window 10 + position bias 0.1": {"H": "H", "foot_point": "tracker",
+                                                            "pre_window_frames": 10, "position_bias_m": 0.1},
+    "tracker foot points: window 10 + line-of-centres": {"H": "H", "foot_point": "tracker", "pre_window_frames": 10,
+                                                          "closing_method": "positions"},
+    "tracker foot points: window 15 + line-of-centres": {"H": "H", "foot_point": "tracker", "pre_window_frames": 15,
+                                                          "closing_method": "positions"},
+    "default: window 10": {"H": "H", "pre_window_frames": 10},
+    "default: window 15": {"H": "H", "pre_window_frames": 15},
+    "default: window 30": {"H": "H", "pre_window_frames": 30},
+    "default: parabola": {"H": "H", "pre_order": 2},
+    "default: forward CA Kalman": {"H": "H", "pre_method": "forward"},
+    "default: line-of-centres closing": {"H": "H", "closing_method": "positions"},
 }
 
 
@@ -316,12 +578,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--no-closing", action="store_true", help="candidates only")
     ap.add_argument("--sweep", type=Path, default=None, help="sweep min_impulse_ratio, write the PR curve PNG here")
+    ap.add_argument("--diagnose", type=Path, default=None,
+                    help="write one row per scripted impact (what the chain saw before contact) to this CSV, "
+                         "for the first variant")
     args = ap.parse_args(argv)
     t0 = time.time()
     clips = [prepare(s, cam, args.cache, args.prep, source=args.source, video=args.video, cache_tag=args.cache_tag)
              for s in args.seeds for cam in args.cameras]
     print(f"{len(clips)} clips prepared in {time.time() - t0:.0f} s", flush=True)
     variants = VARIANTS if args.variants is None else {k: VARIANTS[k] for k in args.variants}
+    if args.diagnose:
+        diag = diagnose(clips, next(iter(variants.values())), args.cache, tol=args.tol)
+        args.diagnose.parent.mkdir(parents=True, exist_ok=True)
+        diag.to_csv(args.diagnose, index=False)
+        print(f"diagnosis: {len(diag)} scripted impacts, {int(diag['found'].sum())} found -> {args.diagnose}")
     res = evaluate(clips, variants, tol=args.tol, closing=not args.no_closing)
     print_results(res)
     if args.sweep:

@@ -92,8 +92,10 @@ class ImpactConfig:
     ``head_shrink_tol``): near the boards the skates are hidden and the box bottom stops at the
     boards' edge, and behind another body the bottom is that body's outline; the box-height
     test then replaces the ``occlusion_iou`` rule (docs/benchmarks/velocity.md).
-    ``position_bias_m``: systematic foot-point error per player near contact (default 0.4 m,
-    the scale measured on the oracle's boxes; 0 trusts the positions fully).
+    ``position_bias_m``: systematic foot-point error per player near contact (None, default:
+    0.4 m — the scale measured on the oracle's boxes — with ``foot_point='boxes'``, 0.1 m with
+    the tracks' own foot points, better than 0.4 at 0, 1 and 3 px of contact-point noise on
+    the tuning seeds, docs/benchmarks/impacts.md round 6; 0 trusts the positions fully).
     ``dedupe_window_s``: a contact candidate of the same kind and the same players
     (order-insensitive; same track ids, or same known player ids) as an upstream event within
     this many seconds of it is the same collision and is dropped (the upstream row wins: it
@@ -150,6 +152,15 @@ class ImpactConfig:
     near when the pair, closing at its current speed, would be within
     ``contact_distance_m`` in this many frames (a 12 m/s closing covers 0.4 m a frame, so a
     fast pair can skip the contact band between two sampled, smoothed frames).
+    ``foot_point``: where the players' positions come from. ``boxes`` (default): the boxes
+    (head-anchored with homographies, see ``head_anchor``; else the table's x_m / y_m with the
+    ``occlusion_iou`` mask); ``tracker``: the tracks' ``foot_u_px`` / ``foot_v_px`` projected
+    through the homographies given to :func:`find_impacts` (without them, the table's
+    x_m / y_m, which ``track_game`` projects from that point) on every row, no occlusion mask
+    (e.g. a detector that predicts the skates' ground contact, or the oracle's); ``contact``:
+    that point on rows whose ``foot_source`` is ``detector``, ``boxes`` on the others (as
+    ``foot_point='contact'`` of :func:`tasks.velocity.estimate_velocities`). The same
+    positions feed the candidate search, the pre-impact fits and the impulse windows.
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -171,7 +182,7 @@ class ImpactConfig:
     boards_contact_m: float = 0.3
     refine_max_frames: int = 10
     closing_method: str = "impulse"
-    position_bias_m: float = 0.4
+    position_bias_m: float | None = None
     on_unmatched: str = "raise"
     player_candidates: bool = True
     boards_candidates: bool = True
@@ -196,8 +207,11 @@ class ImpactConfig:
     max_boards_miss_m: float | None = None
     contact_frame: str = "later_pairs"
     contact_reach_frames: float = 0.0
+    foot_point: str = "boxes"
 
     def __post_init__(self) -> None:
+        if self.foot_point not in ("boxes", "tracker", "contact"):
+            raise VelocityArgumentError("foot_point", self.foot_point, "boxes, tracker, contact")
         if not (math.isfinite(self.contact_reach_frames) and self.contact_reach_frames >= 0):
             raise VelocityArgumentError("contact_reach_frames", self.contact_reach_frames, "a finite number ≥ 0")
         if self.contact_frame not in ("carry", "closest", "later", "later_pairs"):
@@ -229,8 +243,8 @@ class ImpactConfig:
             raise VelocityArgumentError("occlusion_iou", self.occlusion_iou, "in (0, 1] (1 disables)")
         if self.closing_method not in ("impact_parameter", "positions", "impulse"):
             raise VelocityArgumentError("closing_method", self.closing_method, "impact_parameter, positions, impulse")
-        if not self.position_bias_m >= 0:
-            raise VelocityArgumentError("position_bias_m", self.position_bias_m, "≥ 0")
+        if self.position_bias_m is not None and not self.position_bias_m >= 0:
+            raise VelocityArgumentError("position_bias_m", self.position_bias_m, "None or ≥ 0")
         if self.on_unmatched not in ("raise", "drop"):
             raise VelocityArgumentError("on_unmatched", self.on_unmatched, "raise, drop")
         if not isinstance(self.match_frame_tolerance, int) or self.match_frame_tolerance < 0:
@@ -270,6 +284,13 @@ class ImpactConfig:
             or self.dedupe_window_frames < 0
         ):
             raise VelocityArgumentError("dedupe_window_frames", self.dedupe_window_frames, "None or an integer ≥ 0")
+
+    @property
+    def bias_m(self) -> float:
+        """The foot-point bias in use: ``position_bias_m``, or its default for ``foot_point``."""
+        if self.position_bias_m is not None:
+            return float(self.position_bias_m)
+        return 0.4 if self.foot_point == "boxes" else 0.1
 
     def dedupe_frames(self, fps: float) -> int | None:
         """The de-duplication window in frames at ``fps`` (None: de-duplication disabled)."""
@@ -833,6 +854,25 @@ def head_anchored_positions(
     return out, hidden
 
 
+def _tracker_positions(tracks: pd.DataFrame, H: npt.ArrayLike | None) -> FloatArray:
+    """(N, 2) rink positions of the tracks' own foot points: ``foot_u_px`` / ``foot_v_px``
+    through ``H`` ((F, 3, 3) by frame, or one (3, 3)) when both are there, else the table's
+    x_m / y_m (NaN where a frame has no homography or a row no foot point)."""
+    if H is None or not all(c in tracks.columns for c in ("foot_u_px", "foot_v_px")):
+        return tracks[["x_m", "y_m"]].to_numpy(dtype=float, copy=True)
+    Hs = np.asarray(H, dtype=float)
+    fr = tracks["frame"].to_numpy(dtype=np.int64)
+    if Hs.shape == (3, 3):
+        Hs = np.broadcast_to(Hs, (int(fr.max(initial=0)) + 1, 3, 3))
+    if Hs.ndim != 3 or Hs.shape[1:] != (3, 3):
+        raise VelocityArgumentError("H", Hs.shape, "(F, 3, 3) or (3, 3)")
+    uv = tracks[["foot_u_px", "foot_v_px"]].to_numpy(dtype=float)
+    out = np.full((len(tracks), 2), np.nan)
+    ok = (fr >= 0) & (fr < len(Hs)) & np.isfinite(uv).all(axis=1)
+    out[ok] = project_points(Hs[fr[ok]], uv[ok])
+    return out
+
+
 def _track_meta(tracks: pd.DataFrame) -> pd.DataFrame:
     cols = [c for c in ("player_id", "team", "role") if c in tracks.columns]
     meta = tracks.groupby("track_id", sort=False)[cols].agg(
@@ -961,6 +1001,19 @@ def find_impacts(
         xy_head, _ = head_anchored_positions(tr, H, shrink_tol=cfg.head_shrink_tol, mode=cfg.head_mode)
         if cfg.head_anchor == "all":
             xy_fit = xy_head
+    if cfg.foot_point != "boxes":
+        xy_tr = _tracker_positions(tr, H)
+        use = np.asarray(np.isfinite(xy_tr).all(axis=1), dtype=bool)
+        if cfg.foot_point == "contact":
+            use = use & (tr["foot_source"].to_numpy(dtype=str) == "detector") if "foot_source" in tr.columns \
+                else np.zeros(len(tr), dtype=bool)
+        base = xy_head if have_head else tr[["x_m", "y_m"]].to_numpy(dtype=float, copy=True)
+        if cfg.foot_point == "tracker":
+            xy_fit = xy_tr.copy()
+            xy_head = xy_tr.copy()
+        else:
+            xy_fit = np.where(use[:, None], xy_tr, xy_fit)
+            xy_head = np.where(use[:, None], xy_tr, base)
     xy_cand = xy_head
     if cfg.interpolated_rows == "search" and "interpolated" in tr.columns:
         interp = tr["interpolated"].fillna(False).to_numpy(dtype=bool)
@@ -1009,7 +1062,7 @@ def find_impacts(
             })
     if candidates:
         cand_vel = velocities
-        if cfg.candidate_source == "head_savgol" and have_head:
+        if cfg.candidate_source == "head_savgol" and (have_head or cfg.foot_point != "boxes"):
             cand_vel = _candidate_table(tr, xy_cand, fps, cfg.candidate_window_frames)
         if "interpolated" in tr.columns and "interpolated" not in cand_vel.columns:
             # the stop rules look for where the measurements stop, not the bridged rows
@@ -1078,7 +1131,7 @@ def find_impacts(
                 ta, tb = per_track[s["a"]], per_track[s["b"]]
                 closing, var_c = _closing_by_impact_parameter(
                     ta[0], ta[1], tb[0], tb[1], f_end, W, dv, pa.v_cov + pb.v_cov,
-                    cfg.contact_radius_m, cfg.position_bias_m, sigma[s["a"]], sigma[s["b"]],
+                    cfg.contact_radius_m, cfg.bias_m, sigma[s["a"]], sigma[s["b"]],
                 )
                 if cfg.closing_method == "impulse":
                     delta = relative_velocity_change(ta[:2], tb[:2], f_end, f, fps, W, cfg.post_window_frames)
