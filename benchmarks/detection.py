@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pickle
 import sys
 import time
@@ -276,6 +277,20 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
                 base, corroborated_threshold=0.1, corroborate="both", group_threshold=(("circle_point", 0.25),)),
         }
         points.update({f"geometry pass + {k}": {**lp, "landmark_points_config": v} for k, v in decode.items()})
+    if which == "r6":
+        # round 6: the candidates kept from the decode variants, alone and with more crops (candidates ≥ 0.1)
+        corr = replace(base, corroborated_threshold=0.1, corroborate="both")
+        r6 = {
+            "A: corroborated ≥ 0.1 by both within 3 px": corr,
+            "C: threshold 0.35 + corroborated ≥ 0.1 by both within 4 px": replace(corr, threshold=0.35, corroborate_px=4.0),
+            "threshold 0.35 + corroborated ≥ 0.1 by both within 5 px": replace(corr, threshold=0.35, corroborate_px=5.0),
+        }
+        for k, v in list(r6.items()):
+            r6[k + ", candidates ≥ 0.1"] = replace(v, candidate_threshold=0.1)
+        r6["candidates ≥ 0.1"] = replace(base, candidate_threshold=0.1)
+        return {"subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
+                "geometry pass + point refiner": points["geometry pass + point refiner"],
+                **{f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in r6.items()}}
     if which == "decode":
         return {k: v for k, v in points.items() if k == "geometry pass + point refiner" or (k.startswith("geometry pass + point refiner, ")
                 and k.split(", ", 1)[1].startswith(("circle", "corroborated", "fallback", "threshold 0.3",
@@ -368,8 +383,9 @@ def main() -> None:
     ap.add_argument("--refiner-dir", type=Path, default=None, help="refiner files (default: models/)")
     ap.add_argument("--landmarks", action="store_true", help="landmark decoders side by side (one run) instead")
     ap.add_argument("--landmark-points-dir", type=Path, default=None, help="landmark point refiner files (default: models/)")
-    ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final"), default="all",
-                    help="which landmark decoders (--landmarks): all, the point refiner's variants, its round-5 decode options, or the final comparison")
+    ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final", "r6"), default="all",
+                    help="which landmark decoders (--landmarks): all, the point refiner's variants, its round-5 decode options, "
+                         "the final comparison, or the round-6 candidates (r6)")
     args = ap.parse_args()
     import torch
 
@@ -386,19 +402,23 @@ def main() -> None:
         with open(args.frames_cache, "rb") as fh:
             stored = pickle.load(fh)
         rendered = stored["frames"] if stored.get("key") == key else {}
+    fresh = False  # the cache is written only when this run rendered something (and atomically)
     for mode in MODES:
         t = time.perf_counter()
         if mode not in rendered:
             rendered[mode] = render_eval(mode, args.clips_per_mode, args.frames_per_clip, args.seed0)
+            fresh = True
         frames = rendered[mode]
         all_frames += frames
         if det is not None:
             report["by_mode"][mode] = accuracy(det, frames)
         print(f"{mode}: {len(frames)} frames in {time.perf_counter() - t:.0f}s", file=sys.stderr)
-    if args.frames_cache:
+    if args.frames_cache and fresh:
         args.frames_cache.parent.mkdir(parents=True, exist_ok=True)
-        with open(args.frames_cache, "wb") as fh:
+        tmp = args.frames_cache.with_name(args.frames_cache.name + f".{os.getpid()}.partial")
+        with open(tmp, "wb") as fh:
             pickle.dump({"key": key, "frames": rendered}, fh)
+        tmp.replace(args.frames_cache)
     if args.landmarks:
         lr = landmark_report(args.model_dir, rendered, args.threads, args.landmark_points_dir, args.landmark_variants)
         print_landmark_report(lr)

@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -64,6 +65,15 @@ def register(app: typer.Typer) -> None:
         refiner_det_threshold: float = typer.Option(
             0.05, "--refiner-det-threshold", help="RinkNet score threshold of the detections the refiner learns from."
         ),
+        refiner_lr: float = typer.Option(3e-3, "--refiner-lr", help="Peak refiner learning rate (AdamW, cosine)."),
+        refiner_contact_head: bool = typer.Option(
+            False, "--refiner-contact-head/--no-refiner-contact-head",
+            help="Add the ground-contact point head (Detections.contact_uv) to the refiner."),
+        refiner_contact_weight: float = typer.Option(
+            2.0, "--refiner-contact-weight", help="Weight of the contact head's smooth-L1 loss."),
+        refiner_init: Path | None = typer.Option(
+            None, "--refiner-init",
+            help="Fine-tune: start from the refiner in this folder (e.g. models; a new contact head starts small)."),
         landmarks_cache: Path = typer.Option(
             Path("warehouse/cache/landmarks_train.npz"), "--landmarks-cache", help="Landmark refiner training crops (.npz)."
         ),
@@ -82,6 +92,29 @@ def register(app: typer.Typer) -> None:
         landmarks_mode_balance: float = typer.Option(
             1.0, "--landmarks-mode-balance", help="Sampling weight ∝ (crops of the camera mode)^−this (0: none, 1: equal modes)."
         ),
+        landmarks_init: Path | None = typer.Option(
+            None, "--landmarks-init", help="Start from the landmark refiner in this folder (landmarks.json + "
+            "landmarks.safetensors, e.g. models) and fine-tune it (its architecture wins over --landmarks-context-factor)."
+        ),
+        landmarks_lr: float = typer.Option(3e-3, "--landmarks-lr", help="Peak learning rate of the landmark refiner."),
+        landmarks_extra_cache: Path | None = typer.Option(
+            None, "--landmarks-extra-cache", help="A second landmark training cache (.npz; built when missing or stale) "
+            "from the --landmarks-extra-* clips, trained on together with --landmarks-cache."
+        ),
+        landmarks_extra_clips: int = typer.Option(48, "--landmarks-extra-clips", help="Clips of the extra landmark cache."),
+        landmarks_extra_frames_per_clip: int = typer.Option(
+            8, "--landmarks-extra-frames-per-clip", help="Frames per clip of the extra landmark cache."
+        ),
+        landmarks_extra_seed0: int = typer.Option(
+            3201, "--landmarks-extra-seed0", help="First clip seed of the extra landmark cache (unused elsewhere: 3201–3899)."
+        ),
+        landmarks_extra_modes: str = typer.Option(
+            "zoom,panning", "--landmarks-extra-modes", help="Camera modes cycled over the extra landmark clips (comma-separated)."
+        ),
+        landmarks_extra_group_crops: str = typer.Option(
+            "", "--landmarks-extra-group-crops",
+            help="Truth crops per visible landmark by group in the extra cache, e.g. circle_point=3,crease_point=2 (others: 1)."
+        ),
     ) -> None:
         """Train RinkNet (persons + landmarks, one network) and/or its person refiner on frames
         rendered by the oracle."""
@@ -99,31 +132,60 @@ def register(app: typer.Typer) -> None:
         if stage in ("refiner", "all"):
             _train_refiner(out, refiner_cache, refiner_clips, refiner_frames_per_clip, refiner_seed0, refiner_steps,
                            refiner_batch_size, refiner_minutes, seed, threads, refiner_det_threshold, say_r,
-                           refiner_class_balance)
+                           refiner_class_balance, refiner_lr, refiner_contact_head, refiner_contact_weight, refiner_init)
             typer.echo(str(out / "refiner.json"))
         if stage in ("landmarks", "all"):
             _train_landmarks(out, landmarks_cache, landmarks_clips, landmarks_frames_per_clip, landmarks_seed0,
                              landmarks_steps, landmarks_batch_size, landmarks_minutes, seed, threads, say_r,
-                             landmarks_context_factor, landmarks_mode_balance)
+                             landmarks_context_factor, landmarks_mode_balance, landmarks_init, landmarks_lr,
+                             _extra_landmark_data(landmarks_extra_cache, landmarks_extra_clips, landmarks_extra_frames_per_clip,
+                                                  landmarks_extra_seed0, landmarks_extra_modes, landmarks_extra_group_crops))
             typer.echo(str(out / "landmarks.json"))
+
+
+def _extra_landmark_data(
+    cache: Path | None, clips: int, frames_per_clip: int, seed0: int, modes: str, group_crops: str,
+) -> dict[str, Any] | None:
+    """The ``--landmarks-extra-*`` options as one dict (None without ``--landmarks-extra-cache``);
+    malformed modes / group crops exit with status 2."""
+    if cache is None:
+        return None
+    mode_list = tuple(m.strip() for m in modes.split(",") if m.strip())
+    pairs: list[tuple[str, int]] = []
+    try:
+        for item in (x.strip() for x in group_crops.split(",") if x.strip()):
+            g, n = item.split("=")
+            pairs.append((g.strip(), int(n)))
+    except ValueError:
+        typer.echo(f"error: invalid --landmarks-extra-group-crops={group_crops!r}; expected GROUP=N,GROUP=N", err=True)
+        raise typer.Exit(2) from None
+    if not mode_list or any(m not in ("fixed", "panning", "zoom") for m in mode_list):
+        typer.echo(f"error: invalid --landmarks-extra-modes={modes!r}; allowed: fixed, panning, zoom", err=True)
+        raise typer.Exit(2)
+    return {"cache": cache, "clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0,
+            "modes": mode_list, "group_truth_crops": tuple(pairs)}
 
 
 def _train_landmarks(
     out: Path, cache: Path, clips: int, frames_per_clip: int, seed0: int, steps: int, batch_size: int,
     max_minutes: float, seed: int, threads: int, say: Callable[[str], None], context_factor: int = 8,
-    mode_balance: float = 1.0,
+    mode_balance: float = 1.0, init: Path | None = None, lr: float = 3e-3, extra: dict[str, Any] | None = None,
 ) -> None:
     """Landmark point refiner stage: crops around the true landmarks and RinkNet's false points
-    (the weights in ``out``, else the shipped ones) on freshly rendered full-resolution frames."""
+    (the weights in ``out``, else the shipped ones) on freshly rendered full-resolution frames;
+    ``init`` fine-tunes the refiner in that folder instead of starting afresh, ``extra`` adds a
+    second cache (:func:`_extra_landmark_data`)."""
     import torch
 
     from tasks.detection.landmark_point import LandmarkPointDecodeConfig
     from tasks.detection.landmark_point_model import LandmarkPointConfig, LandmarkPointNet
     from tasks.detection.rinknet import MODELS_DIR, RinkNetDetector, load_manifest
     from tasks.detection.training import (
+        LandmarkPointData,
         LandmarkPointDataConfig,
         LandmarkPointTrainConfig,
         build_landmark_point_cache,
+        load_landmark_points_torch,
         save_landmark_points,
         train_landmark_points,
     )
@@ -132,24 +194,53 @@ def _train_landmarks(
     torch.set_num_threads(threads)
     rinknet_dir = out if (out / "rinknet.json").is_file() else MODELS_DIR
     detector = RinkNetDetector(rinknet_dir, num_threads=threads, refine=False, landmark_points=False)
-    pcfg = LandmarkPointConfig(context_factor=context_factor)
+    init_info: dict[str, Any] | None = None
+    if init is not None:
+        from tasks.detection.landmark_point import LANDMARK_POINT_WEIGHTS, load_point_manifest
+
+        net0 = load_landmark_points_torch(init)
+        init_manifest = load_point_manifest(init)
+        init_info = {"dir": str(init), "sha256": init_manifest["sha256"].get(LANDMARK_POINT_WEIGHTS),
+                     "command": init_manifest.get("training", {}).get("command")}
+        pcfg = net0.config
+        say(f"fine-tuning the landmark refiner from {init} ({init_info['sha256']})")
+    else:
+        pcfg = LandmarkPointConfig(context_factor=context_factor)
+        net0 = LandmarkPointNet(pcfg)
     data_cfg = LandmarkPointDataConfig()
     data = build_landmark_point_cache(cache, clips, frames_per_clip, seed0, pcfg, detector, data_cfg, say)
+    parts = [data]
+    extra_info: dict[str, Any] | None = None
+    if extra is not None:
+        extra_cfg = LandmarkPointDataConfig(group_truth_crops=extra["group_truth_crops"])
+        xdata = build_landmark_point_cache(extra["cache"], extra["clips"], extra["frames_per_clip"], extra["seed0"], pcfg,
+                                           detector, extra_cfg, say, modes=extra["modes"])
+        say(f"extra landmark training set: {len(xdata)} crops from {xdata.info.get('frames')} frames")
+        parts.append(xdata)
+        extra_info = {"cache": str(extra["cache"]), "clips": extra["clips"], "frames_per_clip": extra["frames_per_clip"],
+                      "seed0": extra["seed0"], "modes": list(extra["modes"]), "frames": xdata.info.get("frames"),
+                      "crops": len(xdata), "data_config": extra_cfg.cache_meta(),
+                      "build_minutes": xdata.info.get("build_minutes")}
+    train_data = LandmarkPointData.concat(parts)
     data_s = time.perf_counter() - t0
-    say(f"landmark refiner training set: {len(data)} crops from {data.info.get('frames')} frames")
-    cfg = LandmarkPointTrainConfig(steps=steps, batch_size=batch_size, max_minutes=max_minutes, seed=seed,
+    say(f"landmark refiner training set: {len(train_data)} crops from {train_data.info.get('frames')} frames")
+    cfg = LandmarkPointTrainConfig(steps=steps, batch_size=batch_size, lr=lr, max_minutes=max_minutes, seed=seed,
                                    num_threads=threads, mode_balance=mode_balance)
-    net, log = train_landmark_points(data, cfg, net=LandmarkPointNet(pcfg), progress=say)
+    t_train = time.process_time()
+    net, log = train_landmark_points(train_data, cfg, net=net0, progress=say)
     info = {
         "rinknet_sha256": load_manifest(rinknet_dir)["sha256"],
         "decode": asdict(LandmarkPointDecodeConfig()),
         "training": {
             "command": "rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
             "data_minutes": data_s / 60,
-            # the cache's own build time (data_minutes is this run's, ~0 when the cache was reused)
-            "data_build_minutes": data.info.get("build_minutes", data_s / 60),
+            # the caches' own build time (data_minutes is this run's, ~0 when the caches were reused)
+            "data_build_minutes": train_data.info.get("build_minutes", data_s / 60),
+            "train_cpu_minutes": (time.process_time() - t_train) / 60,
             "data": {"clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0,
                      "frames": data.info.get("frames"), "crops": len(data), "data_config": asdict(data_cfg)},
+            **({"extra_data": extra_info} if extra_info is not None else {}),
+            **({"init": init_info} if init_info is not None else {}),
             **{k: v for k, v in log.items() if k != "history"},
             "final_losses": log["history"][-1] if log["history"] else {},
         },
@@ -161,10 +252,12 @@ def _train_landmarks(
 def _train_refiner(
     out: Path, cache: Path, clips: int, frames_per_clip: int, seed0: int, steps: int, batch_size: int,
     max_minutes: float, seed: int, threads: int, det_threshold: float, say: Callable[[str], None],
-    class_balance: float = 0.5,
+    class_balance: float = 0.5, lr: float = 3e-3, contact_head: bool = False, contact_weight: float = 2.0,
+    init: Path | None = None,
 ) -> None:
     """Refiner stage: crops from RinkNet's detections (the weights in ``out``, else the shipped
-    ones) on freshly rendered full-resolution frames, then training and export."""
+    ones) on freshly rendered full-resolution frames, then training (from scratch, or
+    fine-tuning the refiner in ``init``) and export."""
     import torch
 
     from tasks.detection.refine_model import PersonRefiner, RefinerConfig
@@ -173,6 +266,7 @@ def _train_refiner(
         RefinerDataConfig,
         RefinerTrainConfig,
         build_refiner_cache,
+        init_refiner_from,
         save_refiner,
         train_refiner,
     )
@@ -184,21 +278,29 @@ def _train_refiner(
     detector = RinkNetDetector(
         rinknet_dir, num_threads=threads, refine=False, decode=DecodeConfig(person_threshold=det_threshold)
     )
-    rcfg = RefinerConfig()
+    rcfg = RefinerConfig(contact_head=contact_head)
     data = build_refiner_cache(cache, clips, frames_per_clip, seed0, rcfg, detector, data_cfg, say)
     render_s = time.perf_counter() - t0
     say(f"refiner training set: {len(data)} crops from {data.info.get('frames')} frames")
     cfg = RefinerTrainConfig(steps=steps, batch_size=batch_size, max_minutes=max_minutes, seed=seed, num_threads=threads,
-                             class_balance=class_balance)
-    net, log = train_refiner(data, cfg, net=PersonRefiner(rcfg), progress=say)
+                             class_balance=class_balance, lr=lr, contact_weight=contact_weight)
+    torch.manual_seed(seed)
+    net = PersonRefiner(rcfg)
+    init_info = {} if init is None else init_refiner_from(net, init)
+    if init_info:
+        say(f"fine-tuning from {init} (new: {init_info['init_new_keys']})")
+    net, log = train_refiner(data, cfg, net=net, progress=say)
     info = {
         "rinknet_sha256": load_manifest(rinknet_dir)["sha256"],
         "decode": {"det_power": 0.5, "keep_threshold": 0.05, "refine_boxes": True},
         "training": {
             "command": "rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
             "data_minutes": render_s / 60,
+            # the cache's own build time (data_minutes is this run's, ~0 when the cache was reused)
+            "data_build_minutes": data.info.get("build_minutes", render_s / 60),
             "data": {"clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0,
                      "frames": data.info.get("frames"), "crops": len(data), "data_config": asdict(data_cfg)},
+            **init_info,
             **{k: v for k, v in log.items() if k != "history"},
             "final_losses": log["history"][-1] if log["history"] else {},
         },

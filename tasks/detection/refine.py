@@ -6,12 +6,17 @@ RinkNet sees the frame at 640×352, where goalie vs player and light vs dark are
 ``margin`` on each side from the **full-resolution** frame (padded with black beyond the image),
 resizes it to ``crop_w × crop_h`` and runs one tiny network (:mod:`tasks.detection.refine_model`,
 shipped as ``models/refiner.onnx``) over all crops of a batch of frames in one onnxruntime call.
-It returns class probabilities over the person classes plus background, and edge corrections.
+It returns class probabilities over the person classes plus background, and edge corrections;
+a refiner trained with the contact head (``config.contact_head`` in the manifest) also returns the
+skater's ground-contact point relative to the box (:func:`contact_offsets`), decoded into
+:attr:`Detections.contact_uv` (full-resolution pixels).
 
 Decoding (:func:`apply_refinement`): class = the most probable person class; score =
 ``det_score ** det_power × p(class)`` (background probability lowers it), boxes moved by the
 predicted edge deltas; boxes whose score falls below ``keep_threshold`` are dropped and the
-result goes through the usual class-aware NMS + cross-class de-duplication.
+result goes through the usual class-aware NMS + cross-class de-duplication (which carries
+``contact_uv``). The contact point is decoded from the detector's box the crop was cut around
+(:func:`apply_contact`), as the refined edges are.
 
 ``models/refiner.json`` is the manifest (architecture, sha256 of both weight files, the RinkNet
 weights it was trained against, training command and figures).
@@ -111,6 +116,28 @@ def apply_deltas(det_xyxy: npt.ArrayLike, delta: npt.ArrayLike) -> npt.NDArray[n
     return (d + np.asarray(delta, np.float64).reshape(-1, 4) * wh).astype(np.float32)
 
 
+def contact_offsets(det_xyxy: npt.ArrayLike, contact_uv: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """Contact target (N, 2) of points ``contact_uv`` (N, 2) relative to boxes ``det_xyxy``
+    (N, 4): ``((u − cx) / w, (v − y2) / h)`` with cx the box's centre column, y2 its bottom
+    edge, w/h its width/height (at least 1 px); (0, 0) is the bottom-centre. Non-finite points
+    stay non-finite (no target). Inverse of :func:`apply_contact`."""
+    d = np.asarray(det_xyxy, np.float64).reshape(-1, 4)
+    c = np.asarray(contact_uv, np.float64).reshape(-1, 2)
+    w = np.maximum(d[:, 2] - d[:, 0], 1.0)
+    h = np.maximum(d[:, 3] - d[:, 1], 1.0)
+    return np.stack([(c[:, 0] - (d[:, 0] + d[:, 2]) / 2) / w, (c[:, 1] - d[:, 3]) / h], axis=1).astype(np.float32)
+
+
+def apply_contact(det_xyxy: npt.ArrayLike, offsets: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """Contact points (N, 2) in pixels from boxes (N, 4) and offsets (N, 2) (see
+    :func:`contact_offsets`)."""
+    d = np.asarray(det_xyxy, np.float64).reshape(-1, 4)
+    o = np.asarray(offsets, np.float64).reshape(-1, 2)
+    w = np.maximum(d[:, 2] - d[:, 0], 1.0)
+    h = np.maximum(d[:, 3] - d[:, 1], 1.0)
+    return np.stack([(d[:, 0] + d[:, 2]) / 2 + o[:, 0] * w, d[:, 3] + o[:, 1] * h], axis=1).astype(np.float32)
+
+
 # --- decoding --------------------------------------------------------------------------------
 
 
@@ -123,6 +150,8 @@ class RefineConfig:
         keep_threshold: boxes whose final score is below it are dropped.
         refine_boxes: move the box edges by the predicted deltas.
         max_delta: deltas are clipped to ± this (share of the box size).
+        contact: decode the contact head (when the model has one) into ``contact_uv``.
+        max_contact: contact offsets are clipped to ± this (share of the box size).
         post: NMS / cross-class de-duplication after refinement.
     """
 
@@ -130,6 +159,8 @@ class RefineConfig:
     keep_threshold: float = 0.05
     refine_boxes: bool = True
     max_delta: float = 0.5
+    contact: bool = True
+    max_contact: float = 2.0
     post: PostprocessConfig = field(default_factory=lambda: PostprocessConfig(score_threshold=0.0))
 
     def __post_init__(self) -> None:
@@ -139,6 +170,8 @@ class RefineConfig:
             raise InvalidArgumentError("keep_threshold", self.keep_threshold, "a number in [0, 1)")
         if not 0.0 < self.max_delta <= 2.0:
             raise InvalidArgumentError("max_delta", self.max_delta, "a number in (0, 2]")
+        if not 0.0 < self.max_contact <= 4.0:
+            raise InvalidArgumentError("max_contact", self.max_contact, "a number in (0, 4]")
 
 
 def apply_refinement(
@@ -147,9 +180,13 @@ def apply_refinement(
     delta: npt.NDArray[np.float32],
     image_wh: tuple[int, int],
     cfg: RefineConfig,
+    contact: npt.NDArray[np.float32] | None = None,
 ) -> Detections:
     """One frame: detector boxes ``det`` (N) + refiner outputs ``prob`` (N, C + 1; last column
-    background) and ``delta`` (N, 4) → refined :class:`Detections` (same class vocabulary)."""
+    background) and ``delta`` (N, 4) → refined :class:`Detections` (same class vocabulary).
+    ``contact`` (N, 2): the contact head's offsets (:func:`contact_offsets` of ``det``'s boxes);
+    with it (and ``cfg.contact``) the result carries ``contact_uv`` in the frame's pixels (not
+    clipped to the image: a hidden skate may lie below it)."""
     n_cls = len(det.class_names)
     prob = np.asarray(prob, np.float32)
     delta = np.asarray(delta, np.float32)
@@ -157,8 +194,16 @@ def apply_refinement(
         raise DetectionError(f"refiner prob: expected shape {(len(det), n_cls + 1)}, got {prob.shape}")
     if delta.shape != (len(det), 4):
         raise DetectionError(f"refiner delta: expected shape {(len(det), 4)}, got {delta.shape}")
+    contact_uv = None
+    if contact is not None and cfg.contact:
+        contact = np.asarray(contact, np.float32)
+        if contact.shape != (len(det), 2):
+            raise DetectionError(f"refiner contact: expected shape {(len(det), 2)}, got {contact.shape}")
+        if not np.isfinite(contact).all():
+            raise DetectionError("refiner contact: non-finite outputs")
+        contact_uv = apply_contact(det.xyxy, np.clip(contact, -cfg.max_contact, cfg.max_contact))
     if len(det) == 0:
-        return det
+        return det if contact_uv is None else Detections(det.xyxy, det.score, det.class_id, det.class_names, contact_uv)
     cls = np.argmax(prob[:, :n_cls], axis=1).astype(np.int32)
     p_cls = prob[np.arange(len(det)), cls]
     score = np.power(det.score.astype(np.float64), cfg.det_power) * p_cls
@@ -171,7 +216,8 @@ def apply_refinement(
         xyxy[:, 2] = np.maximum(xyxy[:, 2], xyxy[:, 0] + 1.0)
         xyxy[:, 3] = np.maximum(xyxy[:, 3], xyxy[:, 1] + 1.0)
     keep = np.flatnonzero(score >= cfg.keep_threshold)
-    out = Detections(xyxy[keep], np.clip(score[keep], 0, 1), cls[keep], det.class_names)
+    out = Detections(xyxy[keep], np.clip(score[keep], 0, 1), cls[keep], det.class_names,
+                     None if contact_uv is None else contact_uv[keep])
     return postprocess(out, cfg.post)
 
 
@@ -194,9 +240,9 @@ class _OrtRefiner:
         self.session = ort_session(onnx_path, num_threads, label="refiner model")
         self.input_name = self.session.get_inputs()[0].name
 
-    def __call__(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-        prob, delta = self.session.run(None, {self.input_name: crops})
-        return np.asarray(prob, np.float32), np.asarray(delta, np.float32)
+    def __call__(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], ...]:
+        """prob, delta (and contact with the contact head)."""
+        return tuple(np.asarray(o, np.float32) for o in self.session.run(None, {self.input_name: crops}))
 
 
 class _TorchRefiner:
@@ -208,10 +254,10 @@ class _TorchRefiner:
         self.torch = torch
         self.graph = RefinerExport(net.eval()).eval()
 
-    def __call__(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    def __call__(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], ...]:
         with self.torch.inference_mode():
-            prob, delta = self.graph(self.torch.from_numpy(np.ascontiguousarray(crops)))
-        return prob.numpy().astype(np.float32), delta.numpy().astype(np.float32)
+            out = self.graph(self.torch.from_numpy(np.ascontiguousarray(crops)))
+        return tuple(o.numpy().astype(np.float32) for o in out)
 
 
 
@@ -253,6 +299,8 @@ class Refiner:
         self.crop_wh = (int(arch["crop_w"]), int(arch["crop_h"]))
         self.margin = float(arch["margin"])
         self.n_classes = int(arch["n_classes"])
+        #: the model has the ground-contact head (third output)
+        self.contact_head = bool(arch.get("contact_head", False))
         if self.n_classes != len(PERSON_CLASSES):
             raise ModelError(f"refiner has {self.n_classes} classes; expected {len(PERSON_CLASSES)} ({PERSON_CLASSES})")
         self.config = config or RefineConfig(**manifest.get("decode", {}))
@@ -263,17 +311,28 @@ class Refiner:
 
     def predict(self, crops: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
         """Crops (N, crop_h, crop_w, 3) uint8 → prob (N, C + 1), delta (N, 4), ``max_batch`` at a time."""
+        prob, delta, _contact = self.predict_all(crops)
+        return prob, delta
+
+    def predict_all(
+        self, crops: npt.NDArray[np.uint8]
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32] | None]:
+        """As :meth:`predict`, plus the contact offsets (N, 2) (None without the contact head)."""
         cw, ch = self.crop_wh
         if crops.ndim != 4 or crops.shape[1:] != (ch, cw, 3) or crops.dtype != np.uint8:
             raise DetectionError(f"refiner crops must be (N, {ch}, {cw}, 3) uint8; got {crops.shape} {crops.dtype}")
         if len(crops) == 0:
-            return np.zeros((0, self.n_classes + 1), np.float32), np.zeros((0, 4), np.float32)
-        probs, deltas = [], []
+            return (np.zeros((0, self.n_classes + 1), np.float32), np.zeros((0, 4), np.float32),
+                    np.zeros((0, 2), np.float32) if self.contact_head else None)
+        parts: list[tuple[npt.NDArray[np.float32], ...]] = []
         for b0 in range(0, len(crops), self.max_batch):
-            p, d = self.runner(np.ascontiguousarray(crops[b0 : b0 + self.max_batch]))
-            probs.append(p)
-            deltas.append(d)
-        return np.concatenate(probs), np.concatenate(deltas)
+            out = self.runner(np.ascontiguousarray(crops[b0 : b0 + self.max_batch]))
+            if len(out) != (3 if self.contact_head else 2):
+                raise ModelError(f"refiner model gave {len(out)} outputs; its config says contact_head={self.contact_head}")
+            parts.append(out)
+        prob = np.concatenate([p[0] for p in parts])
+        delta = np.concatenate([p[1] for p in parts])
+        return prob, delta, (np.concatenate([p[2] for p in parts]) if self.contact_head else None)
 
     def refine(self, frames: Sequence[Frame], detections: Sequence[Detections]) -> list[Detections]:
         """Refine each frame's detections; all crops of ``frames`` go through one runtime call
@@ -283,8 +342,9 @@ class Refiner:
         crops = [self.crops(f, d) for f, d in zip(frames, detections, strict=True)]
         counts = [len(c) for c in crops]
         cw, ch = self.crop_wh
-        prob, delta = self.predict(np.concatenate(crops) if crops else np.zeros((0, ch, cw, 3), np.uint8))
+        prob, delta, contact = self.predict_all(np.concatenate(crops) if crops else np.zeros((0, ch, cw, 3), np.uint8))
         out = []
         for f, d, s, e in zip(frames, detections, np.cumsum([0, *counts[:-1]]), np.cumsum(counts), strict=True):
-            out.append(apply_refinement(d, prob[s:e], delta[s:e], (f.shape[1], f.shape[0]), self.config))
+            out.append(apply_refinement(d, prob[s:e], delta[s:e], (f.shape[1], f.shape[0]), self.config,
+                                        None if contact is None else contact[s:e]))
         return out

@@ -564,7 +564,10 @@ def _merge_scales(
     xyxy = np.concatenate([b.xyxy for b in boxes])
     score = np.concatenate([b.score for b in boxes])
     cid = np.concatenate([b.class_id for b in boxes])
-    merged = postprocess(Detections(xyxy, score, cid, PERSON_CLASSES), cfg.post)
+    # contact points travel with their boxes (when every scale's detections carry them)
+    contacts = [b.contact_uv for b in boxes]
+    contact = None if any(c is None for c in contacts) else np.concatenate([c for c in contacts if c is not None])
+    merged = postprocess(Detections(xyxy, score, cid, PERSON_CLASSES, contact), cfg.post)
     uv = np.concatenate([m.uv for m in lms])
     sc = np.concatenate([m.score for m in lms])
     gr = np.concatenate([m.group for m in lms]) if len(uv) else np.zeros(0, dtype=str)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -483,6 +483,9 @@ def model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
 
 #: refiner crop sources: jittered truth box, the shipped RinkNet's own detection, random background
 REFINER_SOURCES = ("truth_jitter", "detection", "random_background")
+#: contact targets farther than this (share of the box size, per axis) from the bottom-centre are
+#: dropped (NaN): a box that caught only a sliver of the body says nothing about the skates
+MAX_CONTACT_TARGET = 2.0
 
 
 @dataclass(frozen=True)
@@ -515,7 +518,9 @@ class RefinerDataConfig:
 class RefinerData:
     """Refiner training crops: crops (N, h, w, 3) uint8, label (N,) int64 (``C`` = background),
     target (N, 4) float32 edge deltas (:func:`tasks.detection.refine.box_deltas`), source (N,) int64
-    index into :data:`REFINER_SOURCES`, frame (N,) int64 index of the source frame."""
+    index into :data:`REFINER_SOURCES`, frame (N,) int64 index of the source frame, contact (N, 2)
+    float32 ground-contact targets (:func:`tasks.detection.refine.contact_offsets` of the true
+    ``foot_uv``; NaN for background crops and unusable targets) or None (caches built before)."""
 
     crops: npt.NDArray[np.uint8]
     label: npt.NDArray[np.int64]
@@ -523,6 +528,7 @@ class RefinerData:
     source: npt.NDArray[np.int64]
     frame: npt.NDArray[np.int64]
     info: dict[str, Any] = field(default_factory=dict)
+    contact: npt.NDArray[np.float32] | None = None
 
     def __len__(self) -> int:
         return len(self.label)
@@ -530,15 +536,19 @@ class RefinerData:
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".partial.npz")
-        np.savez(tmp, crops=self.crops, label=self.label, target=self.target, source=self.source,
-                 frame=self.frame, info=np.array(json.dumps(self.info)))
+        arrays: dict[str, Any] = {"crops": self.crops, "label": self.label, "target": self.target, "source": self.source,
+                                  "frame": self.frame, "info": np.array(json.dumps(self.info))}
+        if self.contact is not None:
+            arrays["contact"] = self.contact
+        np.savez(tmp, **arrays)
         tmp.replace(path)
 
     @classmethod
     def load(cls, path: Path) -> RefinerData:
         try:
             z = np.load(path)
-            return cls(z["crops"], z["label"], z["target"], z["source"], z["frame"], json.loads(str(z["info"])))
+            contact = np.asarray(z["contact"], np.float32) if "contact" in z.files else None
+            return cls(z["crops"], z["label"], z["target"], z["source"], z["frame"], json.loads(str(z["info"])), contact)
         except (OSError, KeyError, ValueError) as exc:
             raise ModelError(f"refiner training cache {path}: unreadable ({exc})") from exc
 
@@ -561,21 +571,35 @@ def refiner_frame_samples(
     refiner_cfg: Any,
     cfg: RefinerDataConfig,
     rng: np.random.Generator,
-) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64],
+           npt.NDArray[np.float32]]:
     """Training crops of one full-resolution frame (H, W, 3) with its oracle truth ``ft`` and
-    RinkNet's detections ``det`` (:class:`Detections`): crops, label, target deltas, source."""
+    RinkNet's detections ``det`` (:class:`Detections`): crops, label, target deltas, source and
+    contact targets (the matched true object's ``foot_uv`` relative to the crop's box, also when
+    its skates are hidden: the truth exists; NaN for background and for offsets beyond
+    ± :data:`MAX_CONTACT_TARGET`)."""
     from tasks.detection.postprocess import box_iou
-    from tasks.detection.refine import box_deltas, crop_regions, extract_crops
+    from tasks.detection.refine import box_deltas, contact_offsets, crop_regions, extract_crops
 
     H, W = frame.shape[:2]
     bg = len(PERSON_CLASSES)
     boxes, cls, ign, _pts, _grp = truth_labels(ft, 1.0, 1.0)
     boxes64 = boxes.astype(np.float64)
+    # the true contact points of the same objects (truth_labels' selection)
+    kept = np.asarray(ft.in_frame, bool) & np.isfinite(np.asarray(ft.xyxy, np.float64)).all(axis=1)
+    foot = np.asarray(ft.foot_uv, np.float64)[kept]
     good = ~ign
     parts_box: list[npt.NDArray[np.float64]] = []
     parts_label: list[npt.NDArray[np.int64]] = []
     parts_target: list[npt.NDArray[np.float32]] = []
     parts_src: list[npt.NDArray[np.int64]] = []
+    parts_contact: list[npt.NDArray[np.float32]] = []
+
+    def contact_target(xyxy: npt.NDArray[np.float64], uv: npt.NDArray[np.float64]) -> npt.NDArray[np.float32]:
+        t = contact_offsets(xyxy, uv)
+        t[~(np.abs(t) <= MAX_CONTACT_TARGET).all(axis=1)] = np.nan  # non-finite or far outside
+        return t
+
     # 1. jittered truth boxes (goalies more often: they are rare)
     for is_goalie in (False, True):
         sel = np.flatnonzero(good & (np.isin(cls, [2, 3]) == is_goalie))
@@ -591,6 +615,7 @@ def refiner_frame_samples(
         parts_label.append(np.repeat(cls[sel], n)[ok])
         parts_target.append(box_deltas(jb[ok], true_rep[ok]))
         parts_src.append(np.zeros(int(ok.sum()), np.int64))
+        parts_contact.append(contact_target(jb[ok], np.repeat(foot[sel], n, axis=0)[ok]))
     # 2. the detector's own boxes, matched to the truth
     if len(det):
         dx = det.xyxy.astype(np.float64)
@@ -604,6 +629,7 @@ def refiner_frame_samples(
         parts_label += [cls[best[pos]], np.full(len(neg), bg, np.int64)]
         parts_target += [box_deltas(dx[pos], boxes64[best[pos]]), np.zeros((len(neg), 4), np.float32)]
         parts_src += [np.ones(len(pos), np.int64), np.ones(len(neg), np.int64)]
+        parts_contact += [contact_target(dx[pos], foot[best[pos]]), np.full((len(neg), 2), np.nan, np.float32)]
     # 3. random person-shaped background boxes away from every true box
     if cfg.random_background:
         hs = (boxes64[:, 3] - boxes64[:, 1]) if len(boxes64) else np.array([H / 8.0])
@@ -623,6 +649,7 @@ def refiner_frame_samples(
         parts_label.append(np.full(len(rb), bg, np.int64))
         parts_target.append(np.zeros((len(rb), 4), np.float32))
         parts_src.append(np.full(len(rb), 2, np.int64))
+        parts_contact.append(np.full((len(rb), 2), np.nan, np.float32))
     all_box = np.concatenate(parts_box) if parts_box else np.zeros((0, 4))
     crops = extract_crops(frame, crop_regions(all_box, refiner_cfg.margin), (refiner_cfg.crop_w, refiner_cfg.crop_h))
     return (
@@ -630,6 +657,7 @@ def refiner_frame_samples(
         np.concatenate(parts_label).astype(np.int64) if parts_label else np.zeros(0, np.int64),
         np.concatenate(parts_target).astype(np.float32) if parts_target else np.zeros((0, 4), np.float32),
         np.concatenate(parts_src).astype(np.int64) if parts_src else np.zeros(0, np.int64),
+        np.concatenate(parts_contact).astype(np.float32) if parts_contact else np.zeros((0, 2), np.float32),
     )
 
 
@@ -675,13 +703,15 @@ def build_refiner_cache(
     data_cfg = data_cfg or RefinerDataConfig()
     meta = {"n_clips": n_clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "refiner": refiner_cfg.to_dict(),
             "data": asdict(data_cfg), "rinknet_onnx_sha256": _shipped_rinknet_onnx_sha(),
-            "detector_person_threshold": getattr(getattr(detector, "decode", None), "person_threshold", None)}
+            "detector_person_threshold": getattr(getattr(detector, "decode", None), "person_threshold", None),
+            "contact_targets": True}
     cached = _reusable_cache(path, RefinerData.load, meta, progress, "refiner training cache")
     if cached is not None:
         return cached
     rng = np.random.default_rng([seed0, 0x2EF1])
-    crops, label, target, source, frame_idx = [], [], [], [], []
+    crops, label, target, source, frame_idx, contact = [], [], [], [], [], []
     n_frames = 0
+    t0 = time.perf_counter()
     for ci, cfg in enumerate(training_configs(n_clips, seed0)):
         clip = PreparedClip(cfg)
         ks = sorted(set(np.linspace(0, cfg.n_frames - 1, frames_per_clip).round().astype(int).tolist()))
@@ -689,7 +719,8 @@ def build_refiner_cache(
         dets = detector.detect([img for img, _ in rendered])
         for (img, ft), d in zip(rendered, dets, strict=True):
             d = d[np.flatnonzero(d.score >= data_cfg.det_threshold)]
-            c, lab, tg, src = refiner_frame_samples(img, ft, d, refiner_cfg, data_cfg, rng)
+            c, lab, tg, src, con = refiner_frame_samples(img, ft, d, refiner_cfg, data_cfg, rng)
+            contact.append(con)
             crops.append(c)
             label.append(lab)
             target.append(tg)
@@ -700,7 +731,8 @@ def build_refiner_cache(
             progress(f"refiner data: clip {ci + 1}/{n_clips}, {sum(len(x) for x in label)} crops")
     data = RefinerData(
         np.concatenate(crops), np.concatenate(label), np.concatenate(target), np.concatenate(source),
-        np.concatenate(frame_idx), {"cache_meta": meta, "frames": n_frames},
+        np.concatenate(frame_idx), {"cache_meta": meta, "frames": n_frames, "build_minutes": (time.perf_counter() - t0) / 60},
+        np.concatenate(contact),
     )
     data.save(path)
     return data
@@ -720,8 +752,12 @@ class RefinerTrainConfig:
     num_threads: int = 1
     log_every: int = 100
     max_minutes: float = 12.0
+    #: weight of the contact head's smooth-L1 (used when the net has the head and the data targets)
+    contact_weight: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.contact_weight < 0:
+            raise InvalidArgumentError("contact_weight", self.contact_weight, "a number >= 0")
         if self.steps < 1 or self.batch_size < 1:
             raise InvalidArgumentError("steps/batch_size", (self.steps, self.batch_size), "integers >= 1")
         if not 0.0 <= self.class_balance <= 1.0:
@@ -731,15 +767,21 @@ class RefinerTrainConfig:
 
 
 def augment_crops(
-    crops: npt.NDArray[np.uint8], target: npt.NDArray[np.float32], rng: np.random.Generator
-) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
-    """Batch augmentation: horizontal flip (edge deltas follow), mild brightness/contrast (team
-    colours must survive), blur and noise. crops (B, h, w, 3) uint8, target (B, 4)."""
+    crops: npt.NDArray[np.uint8], target: npt.NDArray[np.float32], rng: np.random.Generator,
+    contact: npt.NDArray[np.float32] | None = None,
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32], npt.NDArray[np.float32] | None]:
+    """Batch augmentation: horizontal flip (edge deltas and contact offsets follow), mild
+    brightness/contrast (team colours must survive), blur and noise. crops (B, h, w, 3) uint8,
+    target (B, 4), contact (B, 2) or None. Returns (crops, target, contact)."""
     out = crops.copy()
     tg = target.copy()
     flip = rng.random(len(out)) < 0.5
     out[flip] = out[flip][:, :, ::-1]
     tg[flip] = np.stack([-target[flip, 2], target[flip, 1], -target[flip, 0], target[flip, 3]], axis=1)
+    con = None
+    if contact is not None:
+        con = contact.copy()
+        con[flip, 0] = -contact[flip, 0]  # u offset from the centre column mirrors; v stays
     f = out.astype(np.float32)
     contrast = rng.uniform(0.8, 1.2, (len(out), 1, 1, 1)).astype(np.float32)
     bright = rng.uniform(-20, 20, (len(out), 1, 1, 1)).astype(np.float32)
@@ -750,7 +792,7 @@ def augment_crops(
     out = np.clip(f, 0, 255).astype(np.uint8)
     for i in np.flatnonzero(rng.random(len(out)) < 0.2):
         out[i] = cv2.GaussianBlur(out[i], (3, 3), 0)
-    return out, tg
+    return out, tg, con
 
 
 def train_refiner(
@@ -761,7 +803,10 @@ def train_refiner(
 ) -> tuple[Any, dict[str, Any]]:
     """Fit the refiner (:class:`~tasks.detection.refine_model.PersonRefiner`) on ``data`` with
     class-balanced sampling (weight ∝ class frequency^−class_balance), AdamW + cosine schedule
-    over whichever of ``steps`` / ``max_minutes`` ends first. Returns (net in eval mode, log)."""
+    over whichever of ``steps`` / ``max_minutes`` ends first. A net with the contact head also
+    learns ``data.contact`` (``cfg.contact_weight``; the data must then carry contact targets).
+    ``net`` may come initialised (fine-tuning, :func:`init_refiner_from`). Returns (net in eval
+    mode, log)."""
     import torch
 
     from tasks.detection.refine_model import PersonRefiner, refiner_loss
@@ -771,6 +816,10 @@ def train_refiner(
     cv2.setNumThreads(1)
     rng = np.random.default_rng(cfg.seed)
     net = net if net is not None else PersonRefiner()
+    with_contact = getattr(net, "contact", None) is not None
+    if with_contact and data.contact is None:
+        raise ModelError("train_refiner: the net has a contact head but the training data has no contact targets "
+                         "(rebuild the refiner cache)")
     net.train()
     counts = np.bincount(data.label, minlength=len(PERSON_CLASSES) + 1).astype(np.float64)
     w = np.power(np.maximum(counts, 1.0), -cfg.class_balance)[data.label]
@@ -779,11 +828,15 @@ def train_refiner(
 
     def one_step(_step: int) -> tuple[Any, dict[str, float]]:
         idx = np.sort(rng.choice(len(data), size=cfg.batch_size, p=p))
-        crops, tg = augment_crops(data.crops[idx], data.target[idx], rng)
+        crops, tg, con = augment_crops(data.crops[idx], data.target[idx], rng,
+                                       data.contact[idx] if with_contact and data.contact is not None else None)
         x = torch.from_numpy(crops).permute(0, 3, 1, 2).float() / 255.0
         label = torch.from_numpy(data.label[idx])
-        logits, delta = net(x)
-        loss, parts = refiner_loss(logits, delta, label, torch.from_numpy(tg), cfg.box_weight)
+        out = net(x)
+        logits, delta = out[0], out[1]
+        loss, parts = refiner_loss(logits, delta, label, torch.from_numpy(tg), cfg.box_weight,
+                                   out[2] if with_contact else None,
+                                   torch.from_numpy(con) if con is not None else None, cfg.contact_weight)
         acc[0] += int((logits.argmax(1) == label).sum())
         acc[1] += len(label)
         return loss, parts
@@ -800,6 +853,30 @@ def train_refiner(
     return net, log
 
 
+def init_refiner_from(net: Any, model_dir: Path) -> dict[str, Any]:
+    """Fine-tuning start: copy the weights of the refiner in ``model_dir`` (verified
+    safetensors) into ``net`` (same architecture except the contact head, which a refiner
+    without it leaves at its small initialisation). Returns a record for the manifest."""
+    from safetensors.torch import load_file
+
+    from tasks.detection.refine import REFINER_WEIGHTS, load_refiner_manifest, verified_refiner_path
+
+    manifest = load_refiner_manifest(model_dir)
+    src_cfg = {k: v for k, v in manifest["config"].items() if k != "contact_head"}
+    own_cfg = {k: v for k, v in net.config.to_dict().items() if k != "contact_head"}
+    if src_cfg != own_cfg:
+        raise ModelError(f"refiner init {model_dir}: architecture {src_cfg} differs from the one trained {own_cfg}")
+    path = verified_refiner_path(model_dir, REFINER_WEIGHTS)
+    try:
+        missing, unexpected = net.load_state_dict(load_file(str(path)), strict=False)
+    except Exception as exc:  # safetensors / torch raise their own error types
+        raise ModelError(f"refiner init {path}: cannot load weights ({exc})") from exc
+    if unexpected or any(not k.startswith("contact.") for k in missing):
+        raise ModelError(f"refiner init {path}: weights do not fit (missing {missing}, unexpected {unexpected})")
+    return {"init_from": str(model_dir), "init_sha256": manifest["sha256"].get(REFINER_WEIGHTS),
+            "init_new_keys": list(missing)}
+
+
 def save_refiner(net: Any, out_dir: Path, info: dict[str, Any]) -> dict[str, Any]:
     """Write ``refiner.safetensors``, ``refiner.onnx`` and ``refiner.json`` (config, sha256s,
     ``info``) to out_dir."""
@@ -814,14 +891,15 @@ def save_refiner(net: Any, out_dir: Path, info: dict[str, Any]) -> dict[str, Any
     save_file({k: v.detach().contiguous() for k, v in net.state_dict().items()}, str(out_dir / REFINER_WEIGHTS))
     cfg = net.config
     dummy = torch.zeros(2, cfg.crop_h, cfg.crop_w, 3, dtype=torch.uint8)
+    outputs = ["prob", "delta", *(["contact"] if cfg.contact_head else [])]
     torch.onnx.export(
         RefinerExport(net).eval(),
         (dummy,),
         str(out_dir / REFINER_ONNX),
         dynamo=False,
         input_names=["crops_bgr"],
-        output_names=["prob", "delta"],
-        dynamic_axes={"crops_bgr": {0: "n"}, "prob": {0: "n"}, "delta": {0: "n"}},
+        output_names=outputs,
+        dynamic_axes={"crops_bgr": {0: "n"}, **{o: {0: "n"} for o in outputs}},
         opset_version=17,
     )
     manifest = {
@@ -862,8 +940,11 @@ def refiner_model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
         "",
         f"A tiny CNN over a {cfg['crop_w']}×{cfg['crop_h']} crop of the **full-resolution** frame around each "
         f"RinkNet person box (box expanded by {cfg['margin']:g}× its size per side, black beyond the image): "
-        f"softmax over {', '.join(manifest.get('classes', []))} and four box-edge corrections. "
-        "Final score = RinkNet score^det_power × p(class); `RinkNetDetector(refine=False)` turns it off.",
+        f"softmax over {', '.join(manifest.get('classes', []))} and four box-edge corrections"
+        + (" plus the skater's ground-contact point (`Detections.contact_uv`, offsets from the box's bottom-centre "
+           "in box widths/heights; the oracle's `foot_uv`, the body centre's projection on the ice)"
+           if cfg.get("contact_head") else "")
+        + ". Final score = RinkNet score^det_power × p(class); `RinkNetDetector(refine=False)` turns it off.",
         "",
         "| file | sha256 |",
         "|---|---|",
@@ -913,6 +994,11 @@ class LandmarkPointDataConfig:
         false_px: see ``false_crops``.
         random_crops: crops per frame at random image positions.
         max_truth_crops: truth-centred crops per frame at most (a random subset beyond).
+        group_truth_crops: per-group overrides of ``truth_crops``, ``((group, n), ...)`` (e.g.
+            ``(("circle_point", 3),)``: three jittered crops around every visible circle point; a
+            dict or list of pairs is accepted, stored sorted). Crops of the override groups are
+            kept first when ``max_truth_crops`` cuts, the cut itself is ``max_truth_crops`` plus
+            the override crops beyond one per point.
     """
 
     truth_crops: int = 1
@@ -921,13 +1007,41 @@ class LandmarkPointDataConfig:
     false_px: float = 6.0
     random_crops: int = 3
     max_truth_crops: int = 40
+    group_truth_crops: tuple[tuple[str, int], ...] = ()
 
     def __post_init__(self) -> None:
+        gt = self.group_truth_crops
+        pairs = list(gt.items()) if isinstance(gt, dict) else list(gt)
+        try:
+            norm = tuple(sorted((str(g), int(n)) for g, n in pairs))
+        except (TypeError, ValueError) as exc:
+            raise InvalidArgumentError("group_truth_crops", gt, "(group, crops) pairs") from exc
+        object.__setattr__(self, "group_truth_crops", norm)
+        for g, n in norm:
+            if g not in LANDMARK_GROUPS or n < 0:
+                raise InvalidArgumentError("group_truth_crops", (g, n), "a landmark group (" + ", ".join(LANDMARK_GROUPS) + ") and crops >= 0")
         for name in ("truth_crops", "false_crops", "random_crops", "max_truth_crops"):
             if getattr(self, name) < 0:
                 raise InvalidArgumentError(name, getattr(self, name), "an integer >= 0")
         if not self.jitter_px >= 0 or not self.false_px > 0:
             raise InvalidArgumentError("jitter_px/false_px", (self.jitter_px, self.false_px), "jitter >= 0, false_px > 0")
+
+    def crops_per_point(self, groups: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        """Truth-centred crops per visible landmark of group indices ``groups`` (into LANDMARK_GROUPS)."""
+        per = np.full(len(LANDMARK_GROUPS), self.truth_crops, np.int64)
+        for g, n in self.group_truth_crops:
+            per[LANDMARK_GROUPS.index(g)] = n
+        return per[np.asarray(groups, np.int64)]
+
+    def cache_meta(self) -> dict[str, Any]:
+        """The settings a cache is keyed by: every field, less ``group_truth_crops`` when empty (so
+        caches built before that field existed stay reusable), as JSON values."""
+        d: dict[str, Any] = asdict(self)
+        if not self.group_truth_crops:
+            d.pop("group_truth_crops")
+        else:
+            d["group_truth_crops"] = [list(x) for x in self.group_truth_crops]
+        return d
 
 
 @dataclass
@@ -972,6 +1086,20 @@ class LandmarkPointData:
         tmp.replace(path)
 
     @classmethod
+    def concat(cls, parts: Sequence[LandmarkPointData]) -> LandmarkPointData:
+        """One training set from several caches (crops in order; ``info["parts"]`` holds each
+        part's info, ``info["frames"]`` and ``info["build_minutes"]`` their sums)."""
+        if not parts:
+            raise InvalidArgumentError("parts", parts, "at least one LandmarkPointData")
+        if len(parts) == 1:
+            return parts[0]
+        cat = {name: np.concatenate([getattr(d, name) for d in parts]) for name in (
+            "fine", "context", "points", "point_group", "n_points", "ignore", "ignore_group", "n_ignore", "mode", "source")}
+        info = {"parts": [d.info for d in parts], "frames": sum(int(d.info.get("frames", 0)) for d in parts),
+                "build_minutes": sum(float(d.info.get("build_minutes", 0.0)) for d in parts)}
+        return cls(**cat, info=info)
+
+    @classmethod
     def load(cls, path: Path) -> LandmarkPointData:
         try:
             z = np.load(path)
@@ -981,14 +1109,18 @@ class LandmarkPointData:
             raise ModelError(f"landmark refiner training cache {path}: unreadable ({exc})") from exc
 
 
-def landmark_point_configs(n_clips: int, seed0: int, n_frames: int = 120) -> list[Any]:
-    """Oracle clips for the landmark refiner: modes cycled per :data:`LANDMARK_POINT_MODES`, every
-    7th clip the study3 scenario, every 10th at 1920×1080, the rest drawn from the seed."""
+def landmark_point_configs(n_clips: int, seed0: int, n_frames: int = 120,
+                           modes: Sequence[str] = LANDMARK_POINT_MODES) -> list[Any]:
+    """Oracle clips for the landmark refiner: camera modes cycled per ``modes`` (default
+    :data:`LANDMARK_POINT_MODES`), every 7th clip the study3 scenario, every 10th at 1920×1080,
+    the rest drawn from the seed."""
     from tasks.synth.config import randomize
 
+    if not modes or any(m not in ("fixed", "panning", "zoom") for m in modes):
+        raise InvalidArgumentError("modes", modes, "camera modes among fixed, panning, zoom")
     out = []
     for i in range(n_clips):
-        kw: dict[str, Any] = {"camera": LANDMARK_POINT_MODES[i % len(LANDMARK_POINT_MODES)]}
+        kw: dict[str, Any] = {"camera": modes[i % len(modes)]}
         if i % 10 == 9:
             kw.update(width=1920, height=1080)
         out.append(randomize(seed0 + i, scenario="study3" if i % 7 == 6 else "game", n_frames=n_frames, **kw))
@@ -1021,9 +1153,17 @@ def landmark_point_frame_samples(
     centres: list[npt.NDArray[np.float64]] = []
     sources: list[int] = []
     # 1. around visible landmarks
-    if len(tv) and cfg.truth_crops:
-        c = np.repeat(tv, cfg.truth_crops, axis=0) + rng.uniform(-cfg.jitter_px, cfg.jitter_px, (len(tv) * cfg.truth_crops, 2)) * px
-        if len(c) > cfg.max_truth_crops:
+    reps = cfg.crops_per_point(tg) if len(tv) else np.zeros(0, np.int64)
+    if reps.sum():
+        c = np.repeat(tv, reps, axis=0) + rng.uniform(-cfg.jitter_px, cfg.jitter_px, (int(reps.sum()), 2)) * px
+        if cfg.group_truth_crops:
+            # override groups first, then the rest, each in random order; the cap grows by the
+            # override groups' crops beyond one per point
+            over = np.isin(np.repeat(tg, reps), [LANDMARK_GROUPS.index(g) for g, _ in cfg.group_truth_crops])
+            order = np.concatenate([rng.permutation(np.flatnonzero(over)), rng.permutation(np.flatnonzero(~over))])
+            cap = cfg.max_truth_crops + int(np.maximum(reps - 1, 0)[np.isin(tg, [LANDMARK_GROUPS.index(g) for g, _ in cfg.group_truth_crops])].sum())
+            c = c[order[:cap]]
+        elif len(c) > cfg.max_truth_crops:
             c = c[rng.choice(len(c), cfg.max_truth_crops, replace=False)]
         centres.append(c)
         sources += [0] * len(c)
@@ -1073,25 +1213,27 @@ def build_landmark_point_cache(
     detector: Any,
     data_cfg: LandmarkPointDataConfig | None = None,
     progress: Callable[[str], None] | None = None,
+    modes: Sequence[str] = LANDMARK_POINT_MODES,
 ) -> LandmarkPointData:
-    """Render ``n_clips`` oracle clips (:func:`landmark_point_configs` from ``seed0``; full
-    resolution), run ``detector`` (RinkNet with its default landmark decoding) on each sampled
-    frame and store the training crops at ``path`` (reused when present and its settings match)."""
+    """Render ``n_clips`` oracle clips (:func:`landmark_point_configs` from ``seed0``, camera
+    modes cycled per ``modes``; full resolution), run ``detector`` (RinkNet with its default
+    landmark decoding) on each sampled frame and store the training crops at ``path`` (reused
+    when present and its settings match)."""
     from tasks.synth.clip import PreparedClip
 
     data_cfg = data_cfg or LandmarkPointDataConfig()
     meta = {"n_clips": n_clips, "frames_per_clip": frames_per_clip, "seed0": seed0, "point": point_cfg.to_dict(),
-            "data": asdict(data_cfg), "rinknet_onnx_sha256": _shipped_rinknet_onnx_sha(),
-            "modes": list(LANDMARK_POINT_MODES)}
+            "data": data_cfg.cache_meta(), "rinknet_onnx_sha256": _shipped_rinknet_onnx_sha(),
+            "modes": list(modes)}
     cached = _reusable_cache(path, LandmarkPointData.load, meta, progress, "landmark refiner training cache")
     if cached is not None:
         return cached
     t_build = time.perf_counter()
     rng = np.random.default_rng([seed0, 0x1A4D])
-    modes = ("fixed", "panning", "zoom")
+    mode_names = ("fixed", "panning", "zoom")  # LandmarkPointData.mode indexes these
     fines, ctxs, labels, sources, mode = [], [], [], [], []
     n_frames = 0
-    for ci, cfg in enumerate(landmark_point_configs(n_clips, seed0)):
+    for ci, cfg in enumerate(landmark_point_configs(n_clips, seed0, modes=modes)):
         clip = PreparedClip(cfg)
         ks = sorted(set(np.linspace(0, cfg.n_frames - 1, frames_per_clip).round().astype(int).tolist()))
         rendered = [clip.render(int(k), cfg.jpeg_quality) for k in ks]
@@ -1104,7 +1246,7 @@ def build_landmark_point_cache(
             ctxs.append(c)
             labels += lab
             sources.append(src)
-            mode.append(np.full(len(src), modes.index(cfg.camera), np.int64))
+            mode.append(np.full(len(src), mode_names.index(cfg.camera), np.int64))
             n_frames += 1
         if progress and (ci + 1) % 8 == 0:
             progress(f"landmark refiner data: clip {ci + 1}/{n_clips}, {sum(len(s) for s in sources)} crops")
@@ -1285,6 +1427,22 @@ def load_landmark_points_torch(model_dir: Path) -> Any:
     return net.eval()
 
 
+def _landmark_card_extra(tr: dict[str, Any]) -> list[str]:
+    """Model-card lines on a second training cache and a fine-tuning start (none without them)."""
+    out: list[str] = []
+    x = tr.get("extra_data")
+    if x:
+        crops = {g: n for g, n in x.get("data_config", {}).get("group_truth_crops", [])}
+        out += ["", f"Extra data: {x.get('clips')} more clips (seeds {x.get('seed0')}–{(x.get('seed0') or 0) + (x.get('clips') or 1) - 1}, "
+                f"camera modes cycled {', '.join(x.get('modes', []))}) × {x.get('frames_per_clip')} frames = {x.get('frames')} frames → "
+                f"{x.get('crops')} crop pairs, truth crops per visible landmark {json.dumps(crops)} (others 1)."]
+    init = tr.get("init")
+    if init:
+        out += ["", f"Fine-tuned from the weights in `{init.get('dir')}` (safetensors sha256 `{init.get('sha256')}`, trained with "
+                f"`{init.get('command')}`)."]
+    return out
+
+
 def landmark_point_model_card(manifest: dict[str, Any], figures_md: str = "") -> str:
     """The landmark point refiner's section of ``models/MODEL_CARD.md`` from its manifest plus figures."""
     tr = manifest.get("training", {})
@@ -1321,6 +1479,7 @@ def landmark_point_model_card(manifest: dict[str, Any], figures_md: str = "") ->
         f"Building them took {tr.get('data_build_minutes', tr.get('data_minutes', float('nan'))):.1f} min, "
         f"training {tr.get('train_minutes', float('nan')):.1f} min for {tr.get('steps_done', '?')} steps (1 thread) on this "
         f"shared 2-core CPU; camera modes sampled ∝ (crops of the mode)^−{tr.get('train_config', {}).get('mode_balance', '?')}.",
+        *_landmark_card_extra(tr),
         "",
         f"Architecture: `{json.dumps(cfg)}`; decoding: `{json.dumps(manifest.get('decode', {}))}`",
         "",

@@ -350,3 +350,144 @@ def test_fallback_merge_keeps_rinknets_point_where_the_refiner_found_none_of_its
     assert sorted(fb.group.tolist()) == ["circle_point", "faceoff_spot"] and 120.0 not in fb.uv[:, 0].tolist()
     fb2 = merge_points(first, refined, reg, LandmarkPointDecodeConfig(merge="fallback", fallback_px=4.0), 1280)
     assert len(fb2) == 3
+
+
+def test_per_group_truth_crops_add_jittered_crops_around_that_group_and_keep_them_under_the_cap() -> None:
+    from types import SimpleNamespace
+
+    from tasks.detection.training import LandmarkPointDataConfig, landmark_point_frame_samples
+
+    frame = np.zeros((720, 1280, 3), np.uint8)
+    groups = ["circle_point"] * 3 + ["faceoff_spot"] * 5
+    uv = np.array([[100.0 + 120 * i, 300.0] for i in range(len(groups))])
+    ft = SimpleNamespace(lm_uv=uv, lm_visible=np.ones(len(groups), bool), lm_group=np.array(groups))
+    pcfg = LandmarkPointConfig(crop=32)
+    none = LandmarkDetections.empty()
+
+    def sources(cfg: LandmarkPointDataConfig) -> tuple[np.ndarray, np.ndarray]:
+        fine, _ctx, labels, src = landmark_point_frame_samples(frame, ft, none, pcfg, cfg, np.random.default_rng(0))
+        assert len(fine) == len(labels) == len(src)
+        # each truth crop holds the point it was opened at: count crops holding a circle point
+        circle = np.array([(lab[1] == CIRCLE).any() for lab, s in zip(labels, src, strict=True) if s == 0])
+        return src, circle
+
+    base = LandmarkPointDataConfig(jitter_px=4.0, random_crops=0, false_crops=0)
+    src, circle = sources(base)
+    assert (src == 0).sum() == 8 and circle.sum() == 3
+    more = LandmarkPointDataConfig(jitter_px=4.0, random_crops=0, false_crops=0, group_truth_crops={"circle_point": 3})  # type: ignore[arg-type]
+    assert more.group_truth_crops == (("circle_point", 3),)
+    np.testing.assert_array_equal(more.crops_per_point(np.array([CIRCLE, SPOT])), [3, 1])
+    src, circle = sources(more)
+    assert (src == 0).sum() == 3 * 3 + 5 and circle.sum() == 9
+    # under a tight cap the override group's crops come first and the cap grows by its extra crops
+    capped = LandmarkPointDataConfig(jitter_px=4.0, random_crops=0, false_crops=0, max_truth_crops=2,
+                                     group_truth_crops=(("circle_point", 3),))
+    src, circle = sources(capped)
+    assert (src == 0).sum() == 2 + 3 * 2 and circle.sum() == 8
+    # the default config's cache key is unchanged by the new field (old caches stay reusable)
+    assert "group_truth_crops" not in base.cache_meta()
+    assert more.cache_meta()["group_truth_crops"] == [["circle_point", 3]]
+    with pytest.raises(InvalidArgumentError, match="group_truth_crops"):
+        LandmarkPointDataConfig(group_truth_crops={"no_such_group": 2})  # type: ignore[arg-type]
+    with pytest.raises(InvalidArgumentError, match="group_truth_crops"):
+        LandmarkPointDataConfig(group_truth_crops=(("circle_point", -1),))
+
+
+def test_landmark_clips_cycle_the_given_camera_modes_and_reject_unknown_ones() -> None:
+    from tasks.detection.training import LANDMARK_POINT_MODES, landmark_point_configs
+
+    default = landmark_point_configs(8, 5000, n_frames=4)
+    assert [c.camera for c in default] == list(LANDMARK_POINT_MODES)
+    extra = landmark_point_configs(5, 5000, n_frames=4, modes=("zoom", "panning"))
+    assert [c.camera for c in extra] == ["zoom", "panning", "zoom", "panning", "zoom"]
+    assert [c.seed for c in extra] == [5000, 5001, 5002, 5003, 5004]
+    with pytest.raises(InvalidArgumentError, match="modes"):
+        landmark_point_configs(2, 5000, modes=("closeup",))
+
+
+def _tiny_data(n: int, seed: int, mode: int) -> object:
+    from tasks.detection.training import LandmarkPointData
+
+    rng = np.random.default_rng(seed)
+    return LandmarkPointData(
+        rng.integers(0, 255, (n, 32, 32, 3), dtype=np.uint8), rng.integers(0, 255, (n, 32, 32, 3), dtype=np.uint8),
+        np.full((n, 2), 12.0, np.float32), np.full(n, CIRCLE), np.ones(n, np.int64),
+        np.full((1, 2), 3.0, np.float32), np.array([SPOT]), np.array([1] + [0] * (n - 1)),
+        np.full(n, mode, np.int64), np.zeros(n, np.int64), {"frames": n, "build_minutes": 0.5},
+    )
+
+
+def test_concatenated_caches_keep_each_crops_points_and_sum_frames_and_build_time() -> None:
+    from tasks.detection.training import LandmarkPointData
+
+    a, b = _tiny_data(3, 0, 0), _tiny_data(2, 1, 2)
+    cat = LandmarkPointData.concat([a, b])  # type: ignore[list-item]
+    assert len(cat) == 5 and cat.info["frames"] == 5 and cat.info["build_minutes"] == 1.0
+    np.testing.assert_array_equal(cat.fine[3:], b.fine)  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(cat.mode, [0, 0, 0, 2, 2])
+    for i, j, src in ((0, 0, a), (3, 0, b), (4, 1, b)):
+        for x, y in zip(cat.crop_points(i), src.crop_points(j), strict=True):  # type: ignore[attr-defined]
+            np.testing.assert_array_equal(x, y)
+    assert LandmarkPointData.concat([a]) is a  # type: ignore[list-item]
+    with pytest.raises(InvalidArgumentError):
+        LandmarkPointData.concat([])
+
+
+def test_fine_tuning_starts_from_the_saved_weights(tmp_path: Path) -> None:
+    import torch
+
+    from tasks.detection.training import (
+        LandmarkPointTrainConfig,
+        load_landmark_points_torch,
+        save_landmark_points,
+        train_landmark_points,
+    )
+
+    data = _tiny_data(6, 2, 1)
+    net = _tiny_net(3)
+    save_landmark_points(net, tmp_path / "a", {"decode": {}})
+    loaded = load_landmark_points_torch(tmp_path / "a")
+    assert loaded.config == TINY
+    for k, v in net.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[k], v)
+    # a tiny learning rate: the fine-tuned weights stay near the start, unlike a fresh net's
+    tuned, log = train_landmark_points(data, LandmarkPointTrainConfig(steps=2, batch_size=4, lr=1e-6, log_every=1),  # type: ignore[arg-type]
+                                       net=loaded)
+    assert log["train_config"]["lr"] == 1e-6
+    w0 = next(iter(net.state_dict().values()))
+    w1 = next(iter(tuned.state_dict().values()))
+    assert float((w1 - w0).abs().max()) < 1e-3
+    assert float((next(iter(_tiny_net(4).state_dict().values())) - w0).abs().max()) > 1e-2
+
+
+def test_the_cli_parses_the_extra_landmark_cache_options_and_rejects_bad_ones(tmp_path: Path) -> None:
+    import typer
+
+    from rinkflow.commands.train import _extra_landmark_data
+
+    assert _extra_landmark_data(None, 48, 8, 3201, "zoom,panning", "circle_point=3") is None
+    x = _extra_landmark_data(tmp_path / "x.npz", 4, 2, 3201, "zoom, panning", "circle_point=3, crease_point=2")
+    assert x is not None and x["modes"] == ("zoom", "panning")
+    assert x["group_truth_crops"] == (("circle_point", 3), ("crease_point", 2))
+    for modes, crops in (("zoom,closeup", ""), ("", ""), ("zoom", "circle_point"), ("zoom", "circle_point=x")):
+        with pytest.raises(typer.Exit):
+            _extra_landmark_data(tmp_path / "x.npz", 4, 2, 3201, modes, crops)
+
+
+def test_the_cache_builder_renders_the_camera_modes_it_is_given_and_records_them(tmp_path: Path) -> None:
+    from tasks.detection.training import (
+        LandmarkPointData,
+        LandmarkPointDataConfig,
+        build_landmark_point_cache,
+    )
+
+    class NoLandmarks:
+        def detect_all(self, frames: list[np.ndarray]) -> tuple[None, list[LandmarkDetections]]:
+            return None, [LandmarkDetections.empty() for _ in frames]
+
+    cfg = LandmarkPointDataConfig(random_crops=2, false_crops=0, max_truth_crops=4)
+    data = build_landmark_point_cache(tmp_path / "c.npz", 2, 1, 5000, TINY, NoLandmarks(), cfg, modes=("zoom",))
+    assert len(data) and (data.mode == 2).all()  # 2 = zoom in ("fixed", "panning", "zoom")
+    assert data.info["cache_meta"]["modes"] == ["zoom"]
+    again = LandmarkPointData.load(tmp_path / "c.npz")
+    assert again.info["cache_meta"] == data.info["cache_meta"]
