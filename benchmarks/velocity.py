@@ -146,7 +146,7 @@ METHODS: dict[str, dict[str, Any]] = {
     "butter1.0Hz": {"method": "butter", "cutoff_hz": 1.0},
     "ours, bottom-centre foot": {"method": "kalman", "foot_point": "bottom_centre"},
     "ours, head-anchored foot": {"method": "kalman", "foot_point": "head_anchored"},
-    "ours, detector contact foot": {"method": "kalman", "foot_point": "contact"},
+    "ours, centre-height foot (round-5 default)": {"method": "kalman", "foot_point": "centre_height"},
     "ours, no jump split": {"method": "kalman", "split_jump_m": None},
     "savgol31": {"method": "savgol", "window_frames": 31},
     "ours + Student-t process noise": {"method": "kalman", "process_dof": 3.0},
@@ -236,7 +236,8 @@ def ensure_clip(cfg: ClipConfig, cache: Path, video: bool) -> tuple[Path, Path |
 def run_estimators(inp: ClipInput, fps: float, methods: dict[str, dict[str, Any]]) -> dict[str, pd.DataFrame]:
     out = {}
     for name, kw in methods.items():
-        out[name] = estimate_velocities(inp.tracks, fps, H=inp.H, reproj_rmse_m=inp.reproj_rmse_m, sigma_px=2.0,
+        kw = {"sigma_px": 2.0, **kw}
+        out[name] = estimate_velocities(inp.tracks, fps, H=inp.H, reproj_rmse_m=inp.reproj_rmse_m,
                                         image_wh=inp.image_wh if kw.get("drop_cut", True) else None,
                                         **{k: v for k, v in kw.items() if k != "drop_cut"})
     return out

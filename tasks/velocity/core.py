@@ -441,7 +441,9 @@ def estimate_velocities(
             positions are re-projected from the chosen foot point and the uncertainty comes
             from ``sigma_px`` through the local Jacobian plus ``reproj_rmse_m`` (F,). Without
             it, x_m / y_m are used as given and the noise is estimated from each track.
-        foot_point: None (default: ``centre_height`` with ``H``, else the table's x_m / y_m),
+        foot_point: None (default: ``contact`` with ``H`` — the detector's ground-contact
+            point where the tracks carry one, ``centre_height`` elsewhere —, else the table's
+            x_m / y_m),
             ``bottom_centre`` (published), ``robust`` (stride-compensated),
             ``head_anchored`` (box top + the track's box height, averaged with the bottom;
             :func:`tasks.velocity.positions.head_anchored_foot_points`), ``tracker`` (the
@@ -471,7 +473,7 @@ def estimate_velocities(
     """
     if H is not None:
         params.setdefault("split_jump_m", DEFAULT_SPLIT_JUMP_M)
-    foot_point = foot_point or ("centre_height" if H is not None else "bottom_centre")
+    foot_point = foot_point or ("contact" if H is not None else "bottom_centre")
     cfg = VelocityConfig(method=method, **params)
     if short_tracks not in ("nan", "raise"):
         raise InvalidArgumentError("short_tracks", short_tracks, "nan, raise")
