@@ -517,6 +517,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # truth_contact_source), and the pre-impact fit / window / closing-model decomposition
     # (the tuning runs were made with position_bias_m 0.4 for every foot point: the rows below say so)
     "default with tracker foot points": {"H": "H", "foot_point": "tracker"},  # position_bias_m None → 0.1
+    "default with contact foot points": {"H": "H", "foot_point": "contact"},  # detector rows; boxes elsewhere
+    "round-5 default (box positions)": {"H": "H", "foot_point": "boxes"},  # the default before round 6 (lead)
+    "contact foot points: position bias 0.2": {"H": "H", "foot_point": "contact", "position_bias_m": 0.2},
+    "contact foot points: position bias 0.4": {"H": "H", "foot_point": "contact", "position_bias_m": 0.4},
+    "contact foot points: window 15": {"H": "H", "foot_point": "contact", "pre_window_frames": 15},
+    "contact foot points: forward CA Kalman": {"H": "H", "foot_point": "contact", "pre_method": "forward"},
     "tracker foot points: position bias 0.4": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4},
     "tracker foot points: window 10": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_window_frames": 10},
     "tracker foot points: window 15": {"H": "H", "foot_point": "tracker", "position_bias_m": 0.4, "pre_window_frames": 15},

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -152,14 +152,16 @@ class ImpactConfig:
     near when the pair, closing at its current speed, would be within
     ``contact_distance_m`` in this many frames (a 12 m/s closing covers 0.4 m a frame, so a
     fast pair can skip the contact band between two sampled, smoothed frames).
-    ``foot_point``: where the players' positions come from. ``boxes`` (default): the boxes
+    ``foot_point``: where the players' positions come from. ``boxes``: the boxes
     (head-anchored with homographies, see ``head_anchor``; else the table's x_m / y_m with the
     ``occlusion_iou`` mask); ``tracker``: the tracks' ``foot_u_px`` / ``foot_v_px`` projected
     through the homographies given to :func:`find_impacts` (without them, the table's
     x_m / y_m, which ``track_game`` projects from that point) on every row, no occlusion mask
     (e.g. a detector that predicts the skates' ground contact, or the oracle's); ``contact``:
     that point on rows whose ``foot_source`` is ``detector``, ``boxes`` on the others (as
-    ``foot_point='contact'`` of :func:`tasks.velocity.estimate_velocities`). The same
+    ``foot_point='contact'`` of :func:`tasks.velocity.estimate_velocities`; the default since
+    issue 6 round 6 — a detector without a contact head gets ``boxes`` throughout, with the
+    boxes' ``position_bias_m`` of 0.4 m when fewer than half the rows carry a detector point). The same
     positions feed the candidate search, the pre-impact fits and the impulse windows.
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
@@ -207,7 +209,7 @@ class ImpactConfig:
     max_boards_miss_m: float | None = None
     contact_frame: str = "later_pairs"
     contact_reach_frames: float = 0.0
-    foot_point: str = "boxes"
+    foot_point: str = "contact"
 
     def __post_init__(self) -> None:
         if self.foot_point not in ("boxes", "tracker", "contact"):
@@ -290,7 +292,7 @@ class ImpactConfig:
         """The foot-point bias in use: ``position_bias_m``, or its default for ``foot_point``."""
         if self.position_bias_m is not None:
             return float(self.position_bias_m)
-        return 0.4 if self.foot_point == "boxes" else 0.1
+        return 0.4 if self.foot_point == "boxes" else 0.1  # find_impacts: 0.4 when 'contact' finds few detector rows
 
     def dedupe_frames(self, fps: float) -> int | None:
         """The de-duplication window in frames at ``fps`` (None: de-duplication disabled)."""
@@ -1001,13 +1003,18 @@ def find_impacts(
         xy_head, _ = head_anchored_positions(tr, H, shrink_tol=cfg.head_shrink_tol, mode=cfg.head_mode)
         if cfg.head_anchor == "all":
             xy_fit = xy_head
+    own_points = False  # positions from the tracks' own foot points on some rows
     if cfg.foot_point != "boxes":
         xy_tr = _tracker_positions(tr, H)
         use = np.asarray(np.isfinite(xy_tr).all(axis=1), dtype=bool)
         if cfg.foot_point == "contact":
             use = use & (tr["foot_source"].to_numpy(dtype=str) == "detector") if "foot_source" in tr.columns \
                 else np.zeros(len(tr), dtype=bool)
+            if cfg.position_bias_m is None and not use.mean() >= 0.5:
+                # mostly box positions (a detector without the contact head): the boxes' bias
+                cfg = replace(cfg, position_bias_m=0.4)
         base = xy_head if have_head else tr[["x_m", "y_m"]].to_numpy(dtype=float, copy=True)
+        own_points = cfg.foot_point == "tracker" or bool(use.any())
         if cfg.foot_point == "tracker":
             xy_fit = xy_tr.copy()
             xy_head = xy_tr.copy()
@@ -1062,7 +1069,7 @@ def find_impacts(
             })
     if candidates:
         cand_vel = velocities
-        if cfg.candidate_source == "head_savgol" and (have_head or cfg.foot_point != "boxes"):
+        if cfg.candidate_source == "head_savgol" and (have_head or own_points):
             cand_vel = _candidate_table(tr, xy_cand, fps, cfg.candidate_window_frames)
         if "interpolated" in tr.columns and "interpolated" not in cand_vel.columns:
             # the stop rules look for where the measurements stop, not the bridged rows

@@ -78,7 +78,10 @@ def test_contact_foot_points_apply_only_to_rows_the_detector_gave() -> None:
         t = bad.assign(foot_source=src)
         imp, _ = find_impacts(t, vel, FPS, NHL, _upstream(c), game_id="g", candidates=False, H=H, foot_point="contact")
         res[src] = float(imp["closing_velocity_mps"].iloc[0])
-    boxes, _ = find_impacts(bad, vel, FPS, NHL, _upstream(c), game_id="g", candidates=False, H=H)
+    boxes, _ = find_impacts(bad, vel, FPS, NHL, _upstream(c), game_id="g", candidates=False, H=H, foot_point="boxes")
+    default, _ = find_impacts(bad.assign(foot_source="box"), vel, FPS, NHL, _upstream(c), game_id="g",
+                              candidates=False, H=H)  # the default is 'contact': boxes (and their bias) here
+    assert float(default["closing_velocity_mps"].iloc[0]) == pytest.approx(float(boxes["closing_velocity_mps"].iloc[0]))
     tracker, _ = find_impacts(bad, vel, FPS, NHL, _upstream(c), game_id="g", candidates=False, H=H,
                               foot_point="tracker")
     assert res["box"] == pytest.approx(float(boxes["closing_velocity_mps"].iloc[0]))
@@ -97,7 +100,7 @@ def test_tracker_foot_points_trust_the_positions_more_by_default() -> None:
     tracks, c, closing, _, _ = _paths((-4.0, 0.0), (5.0, 0.0), (4.0, 0.2), (-3.0, 0.0), noise=0.0)
     H = np.broadcast_to(H1, (int(tracks["frame"].max()) + 1, 3, 3))
     vel = estimate_velocities(tracks, FPS, "kalman")
-    assert ImpactConfig().bias_m == 0.4 and ImpactConfig(foot_point="tracker").bias_m == 0.1
+    assert ImpactConfig(foot_point="boxes").bias_m == 0.4 and ImpactConfig(foot_point="tracker").bias_m == 0.1
     assert ImpactConfig(foot_point="tracker", position_bias_m=0.4).bias_m == 0.4
     err = {}
     for bias in (None, 0.4):
