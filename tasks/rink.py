@@ -272,6 +272,25 @@ LANDMARK_GROUPS: tuple[str, ...] = (
     "crease_point",  # crease ∩ goal line and crease apex
 )
 
+
+
+def group_values(name: str, value: Any, cast: Any) -> tuple[tuple[str, Any], ...]:
+    """Per-landmark-group settings (a ``{group: v}`` dict or ``(group, v)`` pairs) as sorted
+    ``(group, cast(v))`` pairs; a malformed value or an unknown group is an
+    :class:`~tasks.errors.InvalidArgumentError` naming ``name`` and listing the groups."""
+    from tasks.errors import InvalidArgumentError
+
+    pairs = list(value.items()) if isinstance(value, dict) else list(value)
+    try:
+        norm = tuple(sorted((str(g), cast(v)) for g, v in pairs))
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(name, value, f"(group, {getattr(cast, '__name__', 'value')}) pairs") from exc
+    for g, _ in norm:
+        if g not in LANDMARK_GROUPS:
+            raise InvalidArgumentError(name, g, "a landmark group (" + ", ".join(LANDMARK_GROUPS) + ")")
+    return norm
+
+
 _SIDES_X = (("left", -1.0), ("right", 1.0))
 _SIDES_Y = (("near", -1.0), ("far", 1.0))
 

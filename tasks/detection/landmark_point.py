@@ -46,7 +46,7 @@ from tasks.detection.rinknet import (
 )
 from tasks.detection.types import DetectionError, LandmarkDetections
 from tasks.errors import InvalidArgumentError, ModelError
-from tasks.rink import LANDMARK_GROUPS
+from tasks.rink import LANDMARK_GROUPS, group_values
 
 LANDMARK_POINT_MANIFEST = "landmarks.json"
 LANDMARK_POINT_WEIGHTS = "landmarks.safetensors"
@@ -113,16 +113,9 @@ class LandmarkPointDecodeConfig:
         return t
 
     def __post_init__(self) -> None:
-        gt = self.group_threshold
-        pairs = list(gt.items()) if isinstance(gt, dict) else list(gt)
-        try:
-            norm = tuple(sorted((str(g), float(t)) for g, t in pairs))
-        except (TypeError, ValueError) as exc:
-            raise InvalidArgumentError("group_threshold", gt, "(group, threshold) pairs") from exc
+        norm = group_values("group_threshold", self.group_threshold, float)
         object.__setattr__(self, "group_threshold", norm)
-        for g, t in norm:
-            if g not in LANDMARK_GROUPS:
-                raise InvalidArgumentError("group_threshold", g, "a landmark group (" + ", ".join(LANDMARK_GROUPS) + ")")
+        for _g, t in norm:
             if not 0.0 < t < 1.0:
                 raise InvalidArgumentError("group_threshold", t, "thresholds in (0, 1)")
         for name in ("candidate_threshold", "threshold") + (() if self.corroborated_threshold is None else ("corroborated_threshold",)):

@@ -25,7 +25,7 @@ import numpy.typing as npt
 from tasks.detection.rinknet import MANIFEST_NAME, ONNX_NAME, WEIGHTS_NAME, sha256_file
 from tasks.detection.types import PERSON_CLASSES
 from tasks.errors import InvalidArgumentError, ModelError
-from tasks.rink import LANDMARK_GROUPS
+from tasks.rink import LANDMARK_GROUPS, group_values
 
 #: a training sample: image (H, W, 3) uint8 at network-input size, boxes (N, 4) in its pixels,
 #: box class (N,), box ignore (N,) bool, landmarks (M, 2) continuous pixels, landmark group (M,)
@@ -1010,16 +1010,11 @@ class LandmarkPointDataConfig:
     group_truth_crops: tuple[tuple[str, int], ...] = ()
 
     def __post_init__(self) -> None:
-        gt = self.group_truth_crops
-        pairs = list(gt.items()) if isinstance(gt, dict) else list(gt)
-        try:
-            norm = tuple(sorted((str(g), int(n)) for g, n in pairs))
-        except (TypeError, ValueError) as exc:
-            raise InvalidArgumentError("group_truth_crops", gt, "(group, crops) pairs") from exc
+        norm = group_values("group_truth_crops", self.group_truth_crops, int)
         object.__setattr__(self, "group_truth_crops", norm)
         for g, n in norm:
-            if g not in LANDMARK_GROUPS or n < 0:
-                raise InvalidArgumentError("group_truth_crops", (g, n), "a landmark group (" + ", ".join(LANDMARK_GROUPS) + ") and crops >= 0")
+            if n < 0:
+                raise InvalidArgumentError("group_truth_crops", (g, n), "crops >= 0")
         for name in ("truth_crops", "false_crops", "random_crops", "max_truth_crops"):
             if getattr(self, name) < 0:
                 raise InvalidArgumentError(name, getattr(self, name), "an integer >= 0")
