@@ -40,8 +40,8 @@ from tasks.detection.base import Frame
 from tasks.detection.refine import extract_crops
 from tasks.detection.rinknet import (
     load_manifest,
-    load_second_stage,
     ort_session,
+    second_stage_runner,
     verified_path,
 )
 from tasks.detection.types import DetectionError, LandmarkDetections
@@ -457,20 +457,12 @@ class LandmarkPointRefiner:
         net: Any = None,
         max_batch: int = 512,
     ) -> None:
-        if max_batch < 1:
-            raise InvalidArgumentError("max_batch", max_batch, "an integer >= 1")
-        self.max_batch = max_batch
         self.runner: _OrtPoints | _TorchPoints
-        manifest: dict[str, Any]
-        if net is not None:
-            self.runner = _TorchPoints(net)
-            arch = net.config.to_dict()
-            manifest = {}
-        else:
-            self.runner, manifest = load_second_stage(
-                model_dir, num_threads, "landmark points", load_point_manifest,
-                lambda d: _OrtPoints(verified_point_path(d, LANDMARK_POINT_ONNX), num_threads))
-            arch = manifest["config"]
+        self.runner, manifest, arch = second_stage_runner(
+            model_dir, num_threads, "landmark points", load_point_manifest,
+            lambda d: _OrtPoints(verified_point_path(d, LANDMARK_POINT_ONNX), num_threads), net, _TorchPoints,
+            max_batch)
+        self.max_batch = max_batch
         try:
             self.crop = int(arch["crop"])
             self.context_factor = int(arch["context_factor"])

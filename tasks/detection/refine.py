@@ -37,8 +37,8 @@ from tasks.detection.base import Frame
 from tasks.detection.postprocess import PostprocessConfig, postprocess
 from tasks.detection.rinknet import (
     load_manifest,
-    load_second_stage,
     ort_session,
+    second_stage_runner,
     verified_path,
 )
 from tasks.detection.types import PERSON_CLASSES, DetectionError, Detections
@@ -282,20 +282,11 @@ class Refiner:
         net: Any = None,
         max_batch: int = 512,
     ) -> None:
-        if max_batch < 1:
-            raise InvalidArgumentError("max_batch", max_batch, "an integer >= 1")
-        self.max_batch = max_batch
         self.runner: _OrtRefiner | _TorchRefiner
-        manifest: dict[str, Any]
-        if net is not None:
-            self.runner = _TorchRefiner(net)
-            arch = net.config.to_dict()
-            manifest = {}
-        else:
-            self.runner, manifest = load_second_stage(
-                model_dir, num_threads, "refiner", load_refiner_manifest,
-                lambda d: _OrtRefiner(verified_refiner_path(d, REFINER_ONNX), num_threads))
-            arch = manifest["config"]
+        self.runner, manifest, arch = second_stage_runner(
+            model_dir, num_threads, "refiner", load_refiner_manifest,
+            lambda d: _OrtRefiner(verified_refiner_path(d, REFINER_ONNX), num_threads), net, _TorchRefiner, max_batch)
+        self.max_batch = max_batch
         self.crop_wh = (int(arch["crop_w"]), int(arch["crop_h"]))
         self.margin = float(arch["margin"])
         self.n_classes = int(arch["n_classes"])

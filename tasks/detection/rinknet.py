@@ -307,6 +307,23 @@ def load_second_stage(
         return _STAGE_CACHE[key]
 
 
+def second_stage_runner(
+    model_dir: str | Path | None, num_threads: int | None, kind: str,
+    read_manifest: Callable[[Path], dict[str, Any]], make_runner: Callable[[Path], Any],
+    net: Any, make_torch_runner: Callable[[Any], Any], max_batch: int,
+) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """(runner, manifest, architecture) of a second-stage model for its constructor: the
+    in-memory torch ``net`` through ``make_torch_runner`` (training, tests; no files, empty
+    manifest) or the shipped files through :func:`load_second_stage`; ``max_batch`` (crops per
+    runtime call) is checked here for both."""
+    if max_batch < 1:
+        raise InvalidArgumentError("max_batch", max_batch, "an integer >= 1")
+    if net is not None:
+        return make_torch_runner(net), {}, net.config.to_dict()
+    runner, manifest = load_second_stage(model_dir, num_threads, kind, read_manifest, make_runner)
+    return runner, manifest, manifest["config"]
+
+
 def _load_runner(model_dir: Path, backend: str, num_threads: int | None) -> tuple[_Runner, dict[str, Any]]:
     key = (str(model_dir.resolve()), backend, num_threads)
     with _CACHE_LOCK:
