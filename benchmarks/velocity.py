@@ -151,6 +151,17 @@ METHODS: dict[str, dict[str, Any]] = {
     "savgol31": {"method": "savgol", "window_frames": 31},
     "ours + Student-t process noise": {"method": "kalman", "process_dof": 3.0},
     "ours + ML q per track": {"method": "kalman", "q_grid": (0.05, 0.1, 0.2, 0.3, 0.5, 1.0)},
+    # round 7 (issue 6): the round-6 default spelled out, and its successor's pieces
+    "round-6 default (σ 2 px, q 0.3)": {"method": "kalman", "pixel_noise": "fixed", "q": 0.3, "huber_k": None},
+    "round 7: q 0.6 + Huber 1.5": {"method": "kalman", "pixel_noise": "fixed", "q": 0.6, "huber_k": 1.5},
+    "round 7: box σ + q 0.6 + Huber 1.5": {"method": "kalman", "pixel_noise": "box", "sigma_rel_h": 0.03,
+                                           "sigma_floor_px": 2.0, "q": 0.6, "huber_k": 1.5},
+    "round 7 + gap jumps 4 m/s": {
+        "method": "kalman", "pixel_noise": "box", "sigma_rel_h": 0.03, "sigma_floor_px": 2.0, "q": 0.6,
+        "huber_k": 1.5, "gap_v_sd_mps": 4.0},
+    "round 7 + gap jumps 4 m/s, filled rows skipped": {
+        "method": "kalman", "pixel_noise": "box", "sigma_rel_h": 0.03, "sigma_floor_px": 2.0, "q": 0.6,
+        "huber_k": 1.5, "gap_v_sd_mps": 4.0, "skip_interpolated": True},
     "ours (default)": {"method": "kalman"},
 }
 
@@ -181,6 +192,30 @@ def _frames_to_event(ids: np.ndarray, frames: np.ndarray, event: np.ndarray) -> 
             f = frames[sel]
             out[sel] = np.min(np.abs(f[:, None] - ev[None, :]), axis=1)
     return out
+
+
+def pre_impact_speeds(truth: Truth, v: pd.DataFrame, pre: int = 10) -> pd.DataFrame:
+    """Each player's pre-impact speed at the clip's scripted impacts, true and estimated: the
+    mean speed over the ``pre`` frames before the contact frame (what head-impact
+    reconstruction takes from the velocity stage). The estimate needs ≥ ``pre // 2`` of
+    those frames with a finite speed (NaN otherwise). Columns frame, object_id, true, est."""
+    imp = truth.impacts[truth.impacts["scripted"]]
+    o = truth.objects
+    tr = pd.Series(np.hypot(o["vx_mps"], o["vy_mps"]).to_numpy(), index=pd.MultiIndex.from_arrays(
+        [o["object_id"].to_numpy(), o["frame"].to_numpy()]))
+    est = v.set_index(["track_id", "frame"])["speed_mps"]
+    rows = []
+    for r in imp.itertuples():
+        for obj in (r.object_a, r.object_b):
+            if pd.isna(obj) or int(obj) < 0:
+                continue
+            idx = pd.MultiIndex.from_tuples([(int(obj), f) for f in range(int(r.frame) - pre, int(r.frame))])
+            t = tr.reindex(idx).to_numpy(float)
+            e = est.reindex(idx).to_numpy(float)
+            rows.append({"frame": int(r.frame), "object_id": int(obj),
+                         "true": float(np.nanmean(t)) if np.isfinite(t).any() else np.nan,
+                         "est": float(np.nanmean(e)) if np.isfinite(e).sum() >= pre // 2 else np.nan})
+    return pd.DataFrame(rows, columns=["frame", "object_id", "true", "est"])
 
 
 def miss_breakdown(m: pd.DataFrame) -> pd.DataFrame:
@@ -318,6 +353,7 @@ def _match_impacts(cand: pd.DataFrame, truth_imp: pd.DataFrame, tol: int = 6) ->
 
 def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str, Any]:
     per_method: dict[str, list[pd.DataFrame]] = {m: [] for m in METHODS}
+    pre_impact: dict[str, list[pd.DataFrame]] = {m: [] for m in METHODS}
     closing_rows = []
     n_unmatched: dict[str, int] = {}
     det: dict[str, Any] = {"n_scripted": 0, "n_truth": 0}
@@ -350,6 +386,7 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
                 else:
                     m["iou"] = np.nan
                 per_method[name].append(m.assign(clip=cfg.clip_id, camera=cam))
+                pre_impact[name].append(pre_impact_speeds(truth, v).assign(clip=cfg.clip_id))
             timp = truth.impacts
             scripted = timp[timp["scripted"]]
             det["n_scripted"] += len(scripted)
@@ -385,7 +422,15 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
                 det[f"{label}tp"] = det.get(f"{label}tp", 0) + tp
                 det[f"{label}n_cand"] = det.get(f"{label}n_cand", 0) + nc
                 det[f"{label}found"] = det.get(f"{label}found", 0) + found
-    res: dict[str, Any] = {"speed": {}, "closing": {}, "candidates": det, "closing_unmatched": n_unmatched}
+    res: dict[str, Any] = {"speed": {}, "closing": {}, "candidates": det, "closing_unmatched": n_unmatched,
+                           "pre_impact": {}}
+    for name, pparts in pre_impact.items():
+        pi = pd.concat(pparts, ignore_index=True)
+        ok = pi[np.isfinite(pi["true"]) & np.isfinite(pi["est"])]
+        ph = _band_hits(ok["true"], ok["est"])
+        res["pre_impact"][name] = {"n_players": len(pi), "n_estimated": len(ok),
+                                   "band_agreement": float(ph.mean()) if len(ok) else float("nan"),
+                                   "mae_mps": float(np.abs(ok["est"] - ok["true"]).mean()) if len(ok) else float("nan")}
     for name, parts in per_method.items():
         m = pd.concat(parts, ignore_index=True)
         if name == args.impact_method:
@@ -503,6 +548,10 @@ def main(argv: list[str] | None = None) -> int:
                   + "/".join(f"{c} {v:.1%}" for c, v in r["band_by_camera"].items())
                   + f" CI95 coverage={r['ci_coverage']:.0%} | same-identity rows n={r['n_same_identity']} "
                   f"MAE={r['mae_same_identity']:.3f} bands={r['band_agreement_same_identity']:.1%}")
+        print("pre-impact speed (mean of the 10 frames before each scripted contact, per player; an extra figure):")
+        for m, r in g["pre_impact"].items():
+            print(f"  {m:48s} players {r['n_estimated']}/{r['n_players']} bands={r['band_agreement']:.1%} "
+                  f"MAE={r['mae_mps']:.3f}")
         print(f"where the band misses of {args.impact_method} come from (each row counted once, causes in order):")
         print(g["miss_breakdown"].round(3).to_string())
         g["miss_breakdown"] = g["miss_breakdown"].reset_index().to_dict(orient="records")

@@ -22,7 +22,7 @@ from tasks.velocity.estimators import (
     savgol_method,
     window_method,
 )
-from tasks.velocity.kalman import log_likelihood, rts_smooth, student_t_smooth
+from tasks.velocity.kalman import log_likelihood, rts_smooth, student_t_smooth, velocity_steps
 from tasks.velocity.positions import (
     foot_points,
     homography_jacobian,
@@ -43,6 +43,11 @@ VELOCITY_COLUMNS: tuple[str, ...] = (
 DEFAULT_SIGMA_M = 0.1
 #: ``split_jump_m`` used by :func:`estimate_velocities` when positions come from boxes + H
 DEFAULT_SPLIT_JUMP_M = 1.0
+#: what :func:`estimate_velocities` uses by default on tracks carrying the detector's
+#: ground-contact points (round 7, issue 6: box-height pixel noise with a 2 px floor, a
+#: Huber pass at 1.5 σ against occluded / merged contact points, and q 0.6 so the smoother
+#: follows turns, stops and segment ends; docs/benchmarks/velocity.md "Round 7")
+CONTACT_DEFAULTS: dict[str, float] = {"q": 0.6, "huber_k": 1.5, "sigma_floor_px": 2.0}
 _Z95 = 1.959963984540054
 #: foot points computed from the whole track's box history (image-edge boxes included, then
 #: dropped), rather than box by box
@@ -349,24 +354,53 @@ def _kalman_batched(
             # the smoother takes one q per call: q_scale carries each row's q relative to the first
             q_scale = np.broadcast_to((q_row / grid[0])[:, None], obs.shape).copy()
         q0 = float(cfg.q_grid[0]) if cfg.q_grid is not None else cfg.q_value
+        vj: FloatArray | None = None
+        if cfg.step_window is not None:
+            if cfg.process_dof is not None:
+                raise InvalidArgumentError("process_dof with step_window", (cfg.process_dof, cfg.step_window),
+                                           "one of them")
+            vj = velocity_steps(z, obs, fps, cfg.step_window, cfg.step_min_mps, cfg.step_min_z, R, cfg.step_gain)
+        if cfg.gap_v_sd_mps is not None:
+            gv = gap_jump_variance(obs, cfg.gap_v_sd_mps, cfg.gap_min_frames)
+            vj = gv if vj is None else vj + gv
         if cfg.process_dof is not None:
             if q_scale is not None:
                 raise InvalidArgumentError("process_dof with q_grid", (cfg.process_dof, cfg.q_grid), "one of them")
             xs, Ps, q_scale = student_t_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=q0,
                                                dof=cfg.process_dof, n_iter=cfg.process_iter)
         else:
-            xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=q0, q_scale=q_scale)
+            xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=q0, q_scale=q_scale, v_jump_var=vj)
         if cfg.huber_k is not None:
-            xs, Ps = _huber_passes(z, R, obs, xs, Ps, fps, cfg, q_scale, q0)
+            xs, Ps = _huber_passes(z, R, obs, xs, Ps, fps, cfg, q_scale, q0, vj)
         for j, si in enumerate(batch):
             G = len(segs[si].observed)
             out[si] = (xs[j, :G, :2], xs[j, :G, 2:4], Ps[j, :G, 2:4, 2:4])
     return [o for o in out if o is not None]
 
 
+def gap_jump_variance(observed: npt.ArrayLike, v_sd_mps: float, min_frames: int = 3) -> FloatArray:
+    """(B, T) extra velocity variance (m²/s² per axis, the ``v_jump_var`` of
+    :func:`tasks.velocity.kalman.rts_smooth`) that lets the velocity change by ``v_sd_mps``
+    (1 σ) across every run of ≥ ``min_frames`` unobserved steps of ``observed`` (B, T): the
+    variance is spread evenly over the gap's steps, from the first missing frame up to and
+    including the next observed one. Shorter gaps and trailing unobserved padding get none."""
+    obs = np.asarray(observed, dtype=bool)
+    out = np.zeros(obs.shape)
+    for b in range(obs.shape[0]):
+        idx = np.flatnonzero(obs[b])
+        if len(idx) < 2:
+            continue
+        gaps = np.diff(idx) - 1
+        for i in np.flatnonzero(gaps >= min_frames):
+            a, c = idx[i] + 1, idx[i + 1]  # steps into frames a..c
+            out[b, a : c + 1] = v_sd_mps**2 / (c - a + 1)
+    return out
+
+
 def _huber_passes(
     z: FloatArray, R: FloatArray, obs: npt.NDArray[np.bool_], xs: FloatArray, Ps: FloatArray,
     fps: float, cfg: VelocityConfig, q_scale: FloatArray | None = None, q0: float | None = None,
+    v_jump_var: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Iteratively reweighted smoothing: (B, T, 2) measurements z with covariances R (B, T, 2, 2)
     whose Mahalanobis residual ``r`` to the smoothed position exceeds ``huber_k`` get ``R · r /
@@ -379,7 +413,7 @@ def _huber_passes(
         r = np.sqrt(np.maximum(np.einsum("bti,btij,btj->bt", e, Rinv, e), 0.0))
         scale = np.where(obs & (r > k), r / k, 1.0)
         xs, Ps = rts_smooth(z, R * scale[..., None, None], obs, 1.0 / fps, model=cfg.model,
-                            q=cfg.q_value if q0 is None else q0, q_scale=q_scale)
+                            q=cfg.q_value if q0 is None else q0, q_scale=q_scale, v_jump_var=v_jump_var)
     return xs, Ps
 
 
@@ -406,6 +440,21 @@ def _cut_by_border(boxes: FloatArray, image_wh: tuple[int, int], border_px: floa
     return np.asarray((boxes[:, 0] <= border_px) | (boxes[:, 2] >= w - border_px) | (boxes[:, 3] >= h - border_px))
 
 
+def _box_sigma_px(
+    g: pd.DataFrame, det_rows: npt.NDArray[np.bool_], sigma_px: float, floor_px: float, rel_h: float,
+    interp_factor: float,
+) -> FloatArray:
+    """(N, 2) per-row foot-point σ (px) for ``pixel_noise='box'``: ``max(floor_px, rel_h · h)``
+    on the detector-contact rows ``det_rows`` (× ``interp_factor`` where the tracker filled the
+    row in), ``sigma_px`` elsewhere."""
+    h = (g["y2"] - g["y1"]).to_numpy(dtype=float)
+    sig = np.where(det_rows, np.maximum(floor_px, rel_h * np.nan_to_num(h, nan=0.0)), sigma_px)
+    if "interpolated" in g.columns:
+        filled = g["interpolated"].fillna(False).to_numpy(dtype=bool)
+        sig = np.where(det_rows & filled, sig * interp_factor, sig)
+    return np.repeat(sig[:, None], 2, axis=1)
+
+
 def _check_columns(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:
     missing = [c for c in cols if c not in df.columns]
     if missing:
@@ -425,8 +474,10 @@ def estimate_velocities(
     border_px: float = 2.0,
     short_tracks: str = "nan",
     nan_positions: str = "gap",
-    pixel_noise: str = "fixed",
-    sigma_floor_px: float = 0.5,
+    pixel_noise: str | None = None,
+    sigma_floor_px: float | None = None,
+    sigma_rel_h: float = 0.03,
+    sigma_interp_factor: float = 2.0,
     skip_interpolated: bool = False,
     **params: Any,
 ) -> pd.DataFrame:
@@ -450,11 +501,19 @@ def estimate_velocities(
             table's foot_u_px / foot_v_px) or ``contact`` (the table's foot point on rows
             whose ``foot_source`` is ``detector`` — the detector's ground-contact estimate —
             and ``centre_height`` on the others).
-        pixel_noise: ``fixed`` — isotropic ``sigma_px`` for every foot point; ``track`` — per
+        pixel_noise: None (default: ``box`` when the foot points include the detector's
+            ground-contact rows — see :data:`CONTACT_DEFAULTS` —, else ``fixed``),
+            ``fixed`` — isotropic ``sigma_px`` for every foot point; ``track`` — per
             track, σ_u and σ_v (px) measured from the foot points' own second differences
             (:func:`pixel_noise_px`, at least ``sigma_floor_px``), so the measurement
             covariance ``J diag(σ_u², σ_v²) Jᵀ`` follows both the detector's jitter per axis
-            and each frame's homography.
+            and each frame's homography; ``box`` — per row, on rows whose foot point is the
+            detector's ground-contact estimate (``foot_point='contact'``), σ = max(
+            ``sigma_floor_px``, ``sigma_rel_h`` × box height) px, × ``sigma_interp_factor`` on
+            rows the tracker interpolated (the contact head's error grows with the box:
+            ≈ 0.02 h px median-equivalent σ on the oracle's game clips, twice that on filled
+            rows); other rows keep ``sigma_px``. ``sigma_floor_px`` None: 0.5 px for
+            ``track``, :data:`CONTACT_DEFAULTS`' 2 px for ``box``.
         skip_interpolated: treat rows the tracker filled in (``interpolated`` true) as missing
             frames (the smoother bridges them) rather than as measurements.
         image_wh: (width, height) px; with it, boxes cut by the left, right or bottom image
@@ -466,6 +525,10 @@ def estimate_velocities(
             model, q, max_gap_frames, huber_k, split_jump_m). With ``H`` (positions from the
             detector's boxes) ``split_jump_m`` defaults to :data:`DEFAULT_SPLIT_JUMP_M`: a
             track is split where it jumps further than skating allows (an identity switch).
+            Where the foot points include the detector's ground-contact rows (``contact``
+            with a ``foot_source == 'detector'`` row), ``q`` and ``huber_k`` default to
+            :data:`CONTACT_DEFAULTS` (round 7, docs/benchmarks/velocity.md); other tables keep
+            the model's q and no Huber pass.
 
     Returns:
         DataFrame with :data:`VELOCITY_COLUMNS` (``segment`` extends the contract), one row
@@ -474,6 +537,15 @@ def estimate_velocities(
     if H is not None:
         params.setdefault("split_jump_m", DEFAULT_SPLIT_JUMP_M)
     foot_point = foot_point or ("contact" if H is not None else "bottom_centre")
+    contact_rows = (H is not None and foot_point == "contact" and "foot_source" in tracks.columns
+                    and bool((tracks["foot_source"] == "detector").any()))
+    if contact_rows and method == "kalman":
+        for k in ("q", "huber_k"):
+            params.setdefault(k, CONTACT_DEFAULTS[k])
+    if pixel_noise is None:
+        pixel_noise = "box" if contact_rows else "fixed"
+    if sigma_floor_px is None:
+        sigma_floor_px = float(CONTACT_DEFAULTS["sigma_floor_px"]) if pixel_noise == "box" else 0.5
     cfg = VelocityConfig(method=method, **params)
     if short_tracks not in ("nan", "raise"):
         raise InvalidArgumentError("short_tracks", short_tracks, "nan, raise")
@@ -498,8 +570,12 @@ def estimate_velocities(
             )
     elif foot_point != "bottom_centre":
         raise InvalidArgumentError("foot_point", foot_point, "bottom_centre when H is not given")
-    if pixel_noise not in ("fixed", "track"):
-        raise InvalidArgumentError("pixel_noise", pixel_noise, "fixed, track")
+    if pixel_noise not in ("fixed", "track", "box"):
+        raise InvalidArgumentError("pixel_noise", pixel_noise, "fixed, track, box")
+    if not sigma_rel_h > 0:
+        raise InvalidArgumentError("sigma_rel_h", sigma_rel_h, "> 0")
+    if not sigma_interp_factor > 0:
+        raise InvalidArgumentError("sigma_interp_factor", sigma_interp_factor, "> 0")
     rmse = None if reproj_rmse_m is None else np.asarray(reproj_rmse_m, dtype=float).reshape(-1)
     if rmse is not None and Hs is not None and len(rmse) != len(Hs):
         raise VelocityError(f"reproj_rmse_m has {len(rmse)} frames, H has {len(Hs)}")
@@ -510,6 +586,7 @@ def estimate_velocities(
     for tid, idx in groups:
         g = df.iloc[idx]
         fr = frames_all[idx]
+        det_rows = np.zeros(len(g), dtype=bool)
         if Hs is not None:
             if foot_point == "tracker":
                 _check_columns(g, ("foot_u_px", "foot_v_px"), "tracks (foot_point='tracker')")
@@ -537,12 +614,15 @@ def estimate_velocities(
                     det_uv = g[["foot_u_px", "foot_v_px"]].to_numpy(dtype=float)
                     use = ok & (g["foot_source"].to_numpy() == "detector") & np.isfinite(det_uv).all(axis=1)
                     uv[use] = det_uv[use]
+                    det_rows = use
             Hf = Hs[fr]
             xy = project_points(Hf, uv)
             J = homography_jacobian(Hf, uv)
             sig: float | FloatArray = sigma_px
             if pixel_noise == "track":
                 sig = pixel_noise_px(fr, uv, floor_px=sigma_floor_px, default_px=sigma_px)
+            elif pixel_noise == "box" and det_rows.any():
+                sig = _box_sigma_px(g, det_rows, sigma_px, sigma_floor_px, sigma_rel_h, sigma_interp_factor)
             cov: npt.ArrayLike | None = position_covariance(J, sig, None if rmse is None else rmse[fr])
         else:
             xy = g[["x_m", "y_m"]].to_numpy(dtype=float)

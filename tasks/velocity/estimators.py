@@ -42,7 +42,9 @@ class VelocityConfig:
         model: Kalman motion model ``cv`` (constant velocity, default) or ``ca`` (constant
             acceleration); ``q`` its process-noise spectral density (m²/s³ for cv, default 0.3;
             m²/s⁵ for ca, default 10) — tuned from pixels on the oracle's tuning clips (study3
-            seed 2, game seed 9107; docs/benchmarks/velocity.md).
+            seed 2, game seed 9107; docs/benchmarks/velocity.md). On tracks carrying the
+            detector's contact points :func:`tasks.velocity.estimate_velocities` uses
+            ``tasks.velocity.core.CONTACT_DEFAULTS`` instead (q 0.6 with a Huber pass, round 7).
         max_gap_frames: missing frames bridged inside a segment (interpolated for the linear
             filters, predicted by the Kalman filter); a longer gap splits the track.
         calibrate_noise: inflate given position covariances to the track's measured scatter
@@ -62,6 +64,17 @@ class VelocityConfig:
             densities; per segment the one with the highest innovation likelihood
             (:func:`tasks.velocity.kalman.log_likelihood`) is used — a steady skater gets a
             stiff smoother, a turning one a looser one.
+        step_window: Kalman only: None (off) or the half-window (frames) of the velocity-step
+            detector (:func:`tasks.velocity.kalman.velocity_steps`): where straight-line fits
+            just before and just after a frame differ in speed by ≥ ``step_min_mps`` (and by
+            ≥ ``step_min_z`` standard errors), the smoother gets ``step_gain · |Δv|²`` extra
+            velocity variance on that one step, so a hit or a stop stays a step instead of
+            being spread over a second on both sides.
+        gap_v_sd_mps: Kalman only: None (off) or the velocity change (m/s, per axis, 1 σ)
+            allowed across every bridged gap of ≥ ``gap_min_frames`` missing frames, as extra
+            velocity variance spread over the gap's steps: players drop out of the detections
+            exactly where their velocity jumps (hits, pile-ups), so the smoother should not
+            tie the velocity before a gap to the velocity after it.
     """
 
     method: str = "kalman"
@@ -79,6 +92,12 @@ class VelocityConfig:
     process_dof: float | None = None
     process_iter: int = 3
     q_grid: tuple[float, ...] | None = None
+    step_window: int | None = None
+    step_min_mps: float = 2.0
+    step_min_z: float = 5.0
+    step_gain: float = 1.0
+    gap_v_sd_mps: float | None = None
+    gap_min_frames: int = 3
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -118,6 +137,15 @@ class VelocityConfig:
             raise InvalidArgumentError("q_grid", self.q_grid, "None or a non-empty tuple of densities > 0")
         if not 0 <= self.process_iter <= 20:
             raise InvalidArgumentError("process_iter", self.process_iter, "0..20")
+        if self.step_window is not None and not (isinstance(self.step_window, int | np.integer) and self.step_window >= 3):
+            raise InvalidArgumentError("step_window", self.step_window, "None or an integer ≥ 3")
+        if not self.step_min_mps > 0 or not self.step_min_z >= 0 or not self.step_gain > 0:
+            raise InvalidArgumentError("step_min_mps / step_min_z / step_gain",
+                                       (self.step_min_mps, self.step_min_z, self.step_gain), "> 0 / ≥ 0 / > 0")
+        if self.gap_v_sd_mps is not None and not self.gap_v_sd_mps > 0:
+            raise InvalidArgumentError("gap_v_sd_mps", self.gap_v_sd_mps, "None or > 0")
+        if self.gap_min_frames < 1:
+            raise InvalidArgumentError("gap_min_frames", self.gap_min_frames, "≥ 1")
         if not 1 <= self.huber_iter <= 10:
             raise InvalidArgumentError("huber_iter", self.huber_iter, "1..10")
 

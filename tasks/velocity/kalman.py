@@ -11,6 +11,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+from numpy.lib.stride_tricks import sliding_window_view
 
 from tasks.velocity.errors import VelocityArgumentError as InvalidArgumentError
 
@@ -55,6 +56,7 @@ def rts_smooth(
     a0_sd_mps2: float = 5.0,
     smooth: bool = True,
     q_scale: npt.ArrayLike | None = None,
+    v_jump_var: npt.ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Kalman filter + Rauch–Tung–Striebel smoother over batches of position sequences.
 
@@ -68,11 +70,16 @@ def rts_smooth(
         q_scale: None, or (B, T) factors on the process noise of the step *into* each frame
             (column 0 unused): a large factor lets the state change quickly there (see
             :func:`student_t_smooth`).
+        v_jump_var: None, or (B, T) extra velocity variance (m²/s², per axis) added on the step
+            *into* each frame (column 0 unused): a velocity jump there — a hit or a stop found
+            by :func:`velocity_steps` — costs the smoother nothing, while the rest of the
+            segment keeps the process noise ``q``.
 
     Returns:
         ``(x, P)``: smoothed states (B, T, d) and covariances (B, T, d, d), d = 4 or 6.
     """
-    xs, Ps, _, _ = _rts(z, R, observed, dt, model, q, v0_sd_mps, a0_sd_mps2, smooth, q_scale)
+    xs, Ps, _, _ = _rts(z, R, observed, dt, model, q, v0_sd_mps, a0_sd_mps2, smooth, q_scale,
+                        v_jump_var=v_jump_var)
     return xs, Ps
 
 
@@ -90,6 +97,7 @@ def log_likelihood(
 def _rts(
     z: npt.ArrayLike, R: npt.ArrayLike, observed: npt.ArrayLike, dt: float, model: str, q: float,
     v0_sd_mps: float, a0_sd_mps2: float, smooth: bool, q_scale: npt.ArrayLike | None, ll_skip: int = 2,
+    v_jump_var: npt.ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray]:
     """:func:`rts_smooth`, plus the lag-one smoothed cross-covariances Cov(x_k+1, x_k) (B, T−1,
     d, d) when ``smooth`` (None otherwise) and the innovation log-likelihood (B,) from step
@@ -101,6 +109,7 @@ def _rts(
     F, Q = motion_model(model, dt, q)
     d = F.shape[0]
     qs = np.ones((B, T)) if q_scale is None else np.broadcast_to(np.asarray(q_scale, dtype=float), (B, T))
+    vj = None if v_jump_var is None else np.broadcast_to(np.asarray(v_jump_var, dtype=float), (B, T))
     Hm = np.zeros((2, d))
     Hm[0, 0] = Hm[1, 1] = 1.0
     x = np.zeros((B, d))
@@ -120,6 +129,10 @@ def _rts(
         if k > 0:
             x = x @ F.T
             P = F @ P @ F.T + qs[:, k, None, None] * Q
+            if vj is not None and (vj[:, k] > 0).any():
+                P = P.copy()
+                P[:, 2, 2] += vj[:, k]
+                P[:, 3, 3] += vj[:, k]
         xp[:, k], Pp[:, k] = x, P
         m = obs[:, k]
         if m.any():
@@ -204,3 +217,89 @@ def student_t_smooth(
         scale[:, 1:] = np.clip((dof + delta) / (dof + d), 1e-3, max_scale)
         xs, Ps, cross, _ = _rts(z, R, obs, dt, model, q, 10.0, 5.0, True, scale)
     return xs, Ps, scale
+
+
+def velocity_steps(
+    z: npt.ArrayLike,
+    observed: npt.ArrayLike,
+    fps: float,
+    window: int = 8,
+    min_step_mps: float = 2.0,
+    min_z: float = 5.0,
+    R: npt.ArrayLike | None = None,
+    gain: float = 1.0,
+) -> FloatArray:
+    """Abrupt velocity changes (hits, stops) in batches of position sequences, as the extra
+    velocity variance :func:`rts_smooth` takes as ``v_jump_var``.
+
+    At every frame ``k`` a straight line is fitted (least squares, observed frames only) to the
+    positions of ``[k − window, k]`` and another to ``[k, k + window]``; where the two speeds
+    differ by at least ``min_step_mps`` and the velocity difference is ``min_z`` standard errors
+    (from ``R``'s mean variance; 0.05 m without it) away from zero, and the frame is the
+    largest such change within ``± window`` frames, the step into ``k`` gets the variance
+    ``gain · |Δv|²`` (per axis). A plain smoother spreads a hit's 5 m/s drop over a second
+    before and after it; with the jump variance there, it keeps the speed up to the contact.
+
+    Args:
+        z: (B, T, 2) positions (m); observed: (B, T) bool; fps: frames per second.
+        window: frames on each side (≥ 3). R: (B, T, 2, 2) measurement covariances or None.
+
+    Returns:
+        (B, T) jump variances (m²/s²), 0 where no step was found.
+    """
+    if window < 3:
+        raise InvalidArgumentError("window", window, "≥ 3")
+    zz = np.nan_to_num(np.asarray(z, dtype=float))
+    obs = np.asarray(observed, dtype=bool)
+    B, T = obs.shape
+    out = np.zeros((B, T))
+    if 2 * window + 1 > T:
+        return out
+    w = obs.astype(float)
+    t = np.arange(T, dtype=float)[None, :]
+
+    def csum(a: FloatArray) -> FloatArray:
+        c = np.zeros((B, T + 1, *a.shape[2:]))
+        c[:, 1:] = np.cumsum(a, axis=1)
+        return c
+
+    cw, ct, ctt = csum(w), csum(w * t), csum(w * t * t)
+    cx = csum(w[..., None] * zz)
+    ctx = csum((w * t)[..., None] * zz)
+    k = np.arange(window, T - window)
+
+    def slope(lo: npt.NDArray[np.int64], hi: npt.NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+        n = cw[:, hi] - cw[:, lo]
+        st, stt = ct[:, hi] - ct[:, lo], ctt[:, hi] - ctt[:, lo]
+        sx, stx = cx[:, hi] - cx[:, lo], ctx[:, hi] - ctx[:, lo]
+        den = n * stt - st**2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            b = (n[..., None] * stx - st[..., None] * sx) / den[..., None]
+            var_unit = n / den  # slope variance per unit position variance
+        ok = n >= max(3, window // 2 + 1)
+        b = np.where(ok[..., None], b, np.nan)
+        return b * fps, np.where(ok, var_unit, np.nan) * fps**2
+
+    vl, varl = slope(k - window, k + 1)
+    vr, varr = slope(k, k + window + 1)
+    if R is None:
+        pos_var = np.full((B, len(k)), 0.05**2)
+    else:
+        RR = np.asarray(R, dtype=float)
+        tr = np.where(obs, np.trace(RR, axis1=2, axis2=3) / 2.0, np.nan)
+        with np.errstate(invalid="ignore"):
+            mean_tr = np.nanmean(np.where(obs, tr, np.nan), axis=1, keepdims=True)
+        pos_var = np.broadcast_to(np.nan_to_num(mean_tr, nan=0.05**2), (B, len(k)))
+    dv = vr - vl
+    dspeed = np.abs(np.hypot(vr[..., 0], vr[..., 1]) - np.hypot(vl[..., 0], vl[..., 1]))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zscore = np.hypot(dv[..., 0], dv[..., 1]) / np.sqrt(pos_var * (varl + varr))
+    cand = np.nan_to_num(dspeed) >= min_step_mps
+    cand &= np.nan_to_num(zscore) >= min_z
+    score = np.where(cand, dspeed, 0.0)
+    # non-maximum suppression within ± window
+    pad = np.pad(score, ((0, 0), (window, window)))
+    local_max = sliding_window_view(pad, 2 * window + 1, axis=1).max(axis=2)
+    keep = cand & (score >= local_max)
+    out[:, k] = np.where(keep, gain * np.nan_to_num(np.hypot(dv[..., 0], dv[..., 1])) ** 2, 0.0)
+    return out
