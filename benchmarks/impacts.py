@@ -173,6 +173,17 @@ def retrack_merge_source(truth_dir: Path, video: Path | None, rng: np.random.Gen
     return retrack_source(truth_dir, video, rng, config=TrackerConfig(merge_iou=0.5, merge_team_cost=1.0))
 
 
+def retrack_rinkjump_source(truth_dir: Path, video: Path | None, rng: np.random.Generator) -> ClipInput:
+    """``benchmarks.velocity_pipeline:retrack_source`` with the splitter's rink-jump cut on at a
+    tight slack (``SplitConfig(rink_max_speed_mps=12, rink_slack_m=0.8)``; default off, slack
+    3 m): a track whose foot point steps > 0.8 m + 12 m/s · Δt between consecutive rows — the
+    identity switches inside pre-impact windows of issue 6 round 7 — is cut there."""
+    from benchmarks.velocity_pipeline import retrack_source
+    from tasks.tracking.splitting import SplitConfig
+
+    return retrack_source(truth_dir, video, rng, split=SplitConfig(rink_max_speed_mps=12.0, rink_slack_m=0.8))
+
+
 def _retrack_tag() -> str:
     from benchmarks.velocity_pipeline import retrack_tag
 
@@ -180,6 +191,7 @@ def _retrack_tag() -> str:
 
 
 retrack_merge_source.cache_tag = _retrack_tag  # type: ignore[attr-defined]
+retrack_rinkjump_source.cache_tag = _retrack_tag  # type: ignore[attr-defined]
 
 
 def _key(a: Any, b: Any) -> tuple[int, int]:
@@ -377,6 +389,69 @@ def diagnose(clips: list[dict[str, Any]], kw: dict[str, Any], cache: Path, tol: 
     return pd.DataFrame(rows)
 
 
+def closing_outliers(clips: list[dict[str, Any]], kw: dict[str, Any], window: int = 20) -> pd.DataFrame:
+    """One row per scripted truth impact on the upstream-event path (true contact frame): the
+    closing error and where it comes from (issue 6 round 7). Per player: ``dv_*`` = |fitted
+    pre-impact velocity − true velocity at contact|, ``lag_*`` = |mean true velocity over the
+    ``window`` frames up to contact − true velocity at contact| (what a window average cannot
+    see: braking or accelerating into the hit), ``noise_*`` = |fitted − that mean| (the
+    positions: wrong rows, glitches), ``rows_*`` = positions in the fit; ``err_true_n`` = the
+    closing of the fitted velocities along the *true* line of centres − the truth (≈ ``err``
+    when the closing model's geometry is right)."""
+    import tasks.impacts.core as core
+
+    calls: list[tuple[Any, Any]] = []
+    orig = core.pre_impact_velocity
+
+    def spy(*a: Any, **k: Any) -> Any:
+        out = orig(*a, **k)
+        calls.append((k.get("track_id"), out))
+        return out
+
+    rows: list[dict[str, Any]] = []
+    core.pre_impact_velocity = spy
+    try:
+        for c in clips:
+            rink = RinkTemplate.from_dict(c["rink"])
+            scripted = c["impacts"][c["impacts"]["scripted"]].reset_index(drop=True)
+            kw2 = {k: (c["H"] if v == "H" else v) for k, v in kw.items()}
+            obj = c["objects"].set_index(["object_id", "frame"]).sort_index()
+            for i in range(len(scripted)):
+                r = scripted.iloc[i]
+                calls.clear()
+                imp, _ = find_impacts(c["tracks"], c["vel"], FPS, rink, upstream_events(c["clip"], scripted.iloc[[i]]),
+                                      game_id=c["clip"], candidates=False, on_unmatched="drop", **kw2)
+                f, sides = int(r.frame), [("a", int(r.object_a))] + ([("b", int(r.object_b))] if r.object_b >= 0 else [])
+                row: dict[str, Any] = {"clip": c["clip"], "frame": f, "kind": r.kind, "a": int(r.object_a),
+                                       "b": int(r.object_b), "true": float(r.closing_velocity_mps),
+                                       "est": float(imp["closing_velocity_mps"].iloc[0]) if len(imp) else np.nan}
+                row["err"] = row["est"] - row["true"]
+                fitted: dict[str, np.ndarray] = {}
+                truth: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+                for (side, oid), (_, pre) in zip(sides, calls[:len(sides)], strict=False):
+                    g = obj.loc[oid] if oid in obj.index.get_level_values(0) else None
+                    if g is None or not len(g.loc[:f]):
+                        continue
+                    v_true = g.loc[:f, ["vx_mps", "vy_mps"]].to_numpy(float)[-1]
+                    v_mean = g.loc[f - window:f, ["vx_mps", "vy_mps"]].to_numpy(float).mean(axis=0)
+                    fitted[side], truth[side] = pre.v_mps, (g.loc[:f, ["x_m", "y_m"]].to_numpy(float)[-1], v_true)
+                    row[f"dv_{side}"] = float(np.hypot(*(pre.v_mps - v_true)))
+                    row[f"lag_{side}"] = float(np.hypot(*(v_mean - v_true)))
+                    row[f"noise_{side}"] = float(np.hypot(*(pre.v_mps - v_mean)))
+                    row[f"rows_{side}"] = int(pre.n_frames)
+                if len(sides) == 2 and len(fitted) == 2:
+                    d = truth["b"][0] - truth["a"][0]
+                    n = d / max(float(np.hypot(*d)), 1e-9)
+                    row["err_true_n"] = float((fitted["a"] - fitted["b"]) @ n) - row["true"]
+                    row["rel_speed_true"] = float(np.hypot(*(truth["a"][1] - truth["b"][1])))
+                    row["dist_true"] = float(np.hypot(*d))
+                rows.append(row)
+    finally:
+        core.pre_impact_velocity = orig
+    out = pd.DataFrame(rows)
+    return out.reindex(out["err"].abs().sort_values(ascending=False).index) if len(out) else out
+
+
 def _why_missed(row: dict[str, Any], need: int, tol: int) -> str:
     """The first stage of the chain that lost a scripted impact (a :func:`diagnose` row)."""
     if row["found"]:
@@ -483,6 +558,9 @@ def print_results(res: dict[str, Any]) -> None:
         print(" | ".join(parts), flush=True)
 
 
+#: issue 6 round 7 (session 6): boards fits trimmed at drifting end rows, candidates carried
+#: up to 20 frames to the contact, the impact parameter averaged over 50 frames
+R7: dict[str, Any] = {"H": "H", "boards_trim_sigma": 4.0, "refine_max_frames": 20, "impact_parameter_frames": 50}
 #: the defaults before issue 6's second round (explicitly, so the comparison survives new defaults)
 PREVIOUS = {"H": "H", "candidate_source": "velocities", "min_impulse_ratio": 0.0, "max_miss_distance_m": None,
             "closing_method": "impact_parameter", "model_sd_mps": 0.0, "pre_loss": "linear"}
@@ -565,6 +643,52 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default: parabola": {"H": "H", "pre_order": 2},
     "default: forward CA Kalman": {"H": "H", "pre_method": "forward"},
     "default: line-of-centres closing": {"H": "H", "closing_method": "positions"},
+    # round 7 (session 6): end-trimmed pre-impact fits, the closing model's knobs with contact points
+    "r7: boards trim 3": {"H": "H", "boards_trim_sigma": 3.0},
+    "r7: boards trim 4": {"H": "H", "boards_trim_sigma": 4.0},
+    "r7: boards trim 6": {"H": "H", "boards_trim_sigma": 6.0},
+    "r7: pairs trim 4": {"H": "H", "pairs_trim_sigma": 4.0},
+    "r7: impulse noise 2": {"H": "H", "impulse_noise_mps": 2.0},
+    "r7: impulse noise 8": {"H": "H", "impulse_noise_mps": 8.0},
+    "r7: contact radius 0.5": {"H": "H", "contact_radius_m": 0.5},
+    "r7: contact radius 0.7": {"H": "H", "contact_radius_m": 0.7},
+    "r7: position bias 0": {"H": "H", "position_bias_m": 0.0},
+    "r7: boards stop reach 15": {"H": "H", "boards_stop_reach_frames": 15},
+    "r7: boards stop reach 20": {"H": "H", "boards_stop_reach_frames": 20},
+    "r7: boards stop reach 30": {"H": "H", "boards_stop_reach_frames": 30},
+    "r7: boards trim 4 + stop reach 20": {"H": "H", "boards_trim_sigma": 4.0, "boards_stop_reach_frames": 20},
+    "r7: impact parameter 6 frames": {"H": "H", "impact_parameter_frames": 6},
+    "r7: impact parameter 10 frames": {"H": "H", "impact_parameter_frames": 10},
+    "r7: impact parameter 14 frames": {"H": "H", "impact_parameter_frames": 14},
+    "r7: impact parameter 40 frames": {"H": "H", "impact_parameter_frames": 40},
+    "r7: impact parameter 30 frames": {"H": "H", "impact_parameter_frames": 30},
+    "r7: impact parameter 50 frames": {"H": "H", "impact_parameter_frames": 50},
+    "r7: impact parameter 61 frames": {"H": "H", "impact_parameter_frames": 61},
+    "r7: trim 4 + refine 15": {"H": "H", "boards_trim_sigma": 4.0, "refine_max_frames": 15},
+    "r7: trim 4 + refine 20": {"H": "H", "boards_trim_sigma": 4.0, "refine_max_frames": 20},
+    "r7: trim 4 + ip 50": {"H": "H", "boards_trim_sigma": 4.0, "impact_parameter_frames": 50},
+    "r7: trim 4 + ip 40": {"H": "H", "boards_trim_sigma": 4.0, "impact_parameter_frames": 40},
+    "r7: trim 4 + refine 20 + ip 50": R7,
+    # the held-out comparison (explicit values, so the rows keep their meaning whatever the defaults)
+    "r7 old defaults (round 6)": {"H": "H", "boards_trim_sigma": None, "refine_max_frames": 10,
+                                  "impact_parameter_frames": None},
+    "r7 new (trim 4 + refine 20 + ip 50)": {**R7},
+    "r7 + impulse ratio 1.0": {**R7, "min_impulse_ratio": 1.0},
+    "r7 + impulse ratio 0.9": {**R7, "min_impulse_ratio": 0.9},
+    "r7 + miss distance 0.7": {**R7, "max_miss_distance_m": 0.7},
+    "r7 + 1 m/s closing gate": {**R7, "min_candidate_closing_mps": 1.0},
+    "r7 + refine 25": {**R7, "refine_max_frames": 25},
+    "r7 + ip 40": {**R7, "impact_parameter_frames": 40},
+    "r7b: median impact parameter": {"H": "H", "impact_parameter_stat": "median"},
+    "r7b: jumps 1 m": {"H": "H", "jump_m": 1.0},
+    "r7b: jumps 0.6 m": {"H": "H", "jump_m": 0.6},
+    "r7b: median + jumps 1 m": {"H": "H", "impact_parameter_stat": "median", "jump_m": 1.0},
+    "r7b: median + jumps 1 m + boards trim 4": {"H": "H", "impact_parameter_stat": "median", "jump_m": 1.0,
+                                                "boards_trim_sigma": 4.0},
+    "r7b: median impact parameter over 50 frames": {"H": "H", "impact_parameter_stat": "median",
+                                                    "impact_parameter_frames": 50},
+    "r7b: median impact parameter over 10 frames": {"H": "H", "impact_parameter_stat": "median",
+                                                    "impact_parameter_frames": 10},
 }
 
 
@@ -583,10 +707,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="prepared clips of this retracking-code hash (e.g. 5c610dbe = round 4's tracker)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--no-closing", action="store_true", help="candidates only")
+    ap.add_argument("--no-candidates", action="store_true", help="closing velocities of the upstream events only")
     ap.add_argument("--sweep", type=Path, default=None, help="sweep min_impulse_ratio, write the PR curve PNG here")
     ap.add_argument("--diagnose", type=Path, default=None,
                     help="write one row per scripted impact (what the chain saw before contact) to this CSV, "
                          "for the first variant")
+    ap.add_argument("--outliers", type=Path, default=None,
+                    help="write the closing error of every scripted impact with its causes (lag, noise, geometry) "
+                         "to this CSV, for the first variant")
+    ap.add_argument("--rows", type=Path, default=None,
+                    help="write each variant's closing rows and candidate rows as CSV into this folder")
     args = ap.parse_args(argv)
     t0 = time.time()
     clips = [prepare(s, cam, args.cache, args.prep, source=args.source, video=args.video, cache_tag=args.cache_tag)
@@ -598,7 +728,12 @@ def main(argv: list[str] | None = None) -> int:
         args.diagnose.parent.mkdir(parents=True, exist_ok=True)
         diag.to_csv(args.diagnose, index=False)
         print(f"diagnosis: {len(diag)} scripted impacts, {int(diag['found'].sum())} found -> {args.diagnose}")
-    res = evaluate(clips, variants, tol=args.tol, closing=not args.no_closing)
+    if args.outliers:
+        out = closing_outliers(clips, next(iter(variants.values())))
+        args.outliers.parent.mkdir(parents=True, exist_ok=True)
+        out.to_csv(args.outliers, index=False)
+        print(f"closing outliers: {len(out)} scripted impacts -> {args.outliers}")
+    res = evaluate(clips, variants, tol=args.tol, closing=not args.no_closing, cands=not args.no_candidates)
     print_results(res)
     if args.sweep:
         curves = {}
@@ -609,6 +744,12 @@ def main(argv: list[str] | None = None) -> int:
         if curves:
             args.sweep.parent.mkdir(parents=True, exist_ok=True)
             plot_pr(curves, args.sweep)
+    if args.rows:
+        args.rows.mkdir(parents=True, exist_ok=True)
+        for i, (name, out) in enumerate(res.items()):
+            for kind in ("closing_rows", "cand_rows"):
+                if len(out[kind]):
+                    out[kind].assign(variant=name).to_csv(args.rows / f"v{i}_{kind}.csv", index=False)
     if args.json:
         args.json.write_text(json.dumps(
             {k: {kk: vv for kk, vv in v.items() if not kk.endswith("_rows")} for k, v in res.items()}, indent=1))

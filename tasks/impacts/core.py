@@ -163,6 +163,29 @@ class ImpactConfig:
     issue 6 round 6 — a detector without a contact head gets ``boxes`` throughout, with the
     boxes' ``position_bias_m`` of 0.4 m when fewer than half the rows carry a detector point). The same
     positions feed the candidate search, the pre-impact fits and the impulse windows.
+    ``boards_trim_sigma`` / ``pairs_trim_sigma`` (None, default, disables): the pre-impact
+    fit of a boards (player–player) impact drops its last rows while the last one lies more
+    than this many times the track's position noise off the fitted line, refitting each
+    time (``trim_end_sigma`` of :func:`pre_impact_velocity`): near the boards the skates
+    are hidden behind them and the last foot points before the hit drift off the path
+    (issue 6 round 7, docs/benchmarks/impacts.md).
+    ``boards_stop_reach_frames`` (None: ``refine_max_frames``): how many frames ahead a track
+    that stops while moving into the boards may reach them and still be a boards stop
+    candidate (``boards_stop_candidates``); the carried-forward contact frame stays capped at
+    ``refine_max_frames`` (a foot point that drifts as the skates disappear behind the boards
+    ends the track farther out than the boards' distance rule looks).
+    ``impact_parameter_frames`` (None: ``pre_window_frames`` + 1): the impact parameter of
+    the closing model is averaged over this many last frames before contact where both
+    players are seen (see :func:`_closing_by_impact_parameter`). ``impact_parameter_stat``:
+    ``mean`` (default) or ``median`` of the per-frame offsets (one row 20 m off — a position
+    glitch on one frame — turns the mean offset into a miss and the closing into 0; the median
+    ignores it; its error variance is taken as π/2 times the mean's).
+    ``jump_m`` (None, default, disables): a position more than this many metres per frame
+    from both its measured neighbours, which lie close together, is a one-frame glitch and
+    dropped everywhere (search, fits, impulse windows); a step of more than this many metres
+    per frame inside a pre-impact window (no skater moves 30 m/s: an identity switch or a
+    mis-projected foot) cuts the window there, keeping the rows after the last step when
+    they are enough for the fit (``jump_m`` of :func:`pre_impact_velocity`).
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -210,8 +233,28 @@ class ImpactConfig:
     contact_frame: str = "later_pairs"
     contact_reach_frames: float = 0.0
     foot_point: str = "contact"
+    boards_trim_sigma: float | None = None
+    pairs_trim_sigma: float | None = None
+    boards_stop_reach_frames: int | None = None
+    impact_parameter_frames: int | None = None
+    impact_parameter_stat: str = "mean"
+    jump_m: float | None = None
 
     def __post_init__(self) -> None:
+        for name in ("boards_trim_sigma", "pairs_trim_sigma", "jump_m"):
+            val = getattr(self, name)
+            if val is not None and not (math.isfinite(val) and val > 0):
+                raise VelocityArgumentError(name, val, "None or a finite number > 0")
+        if self.boards_stop_reach_frames is not None and (
+                isinstance(self.boards_stop_reach_frames, bool) or not isinstance(self.boards_stop_reach_frames, int)
+                or self.boards_stop_reach_frames < 0):
+            raise VelocityArgumentError("boards_stop_reach_frames", self.boards_stop_reach_frames, "None or an integer ≥ 0")
+        if self.impact_parameter_frames is not None and (
+                isinstance(self.impact_parameter_frames, bool) or not isinstance(self.impact_parameter_frames, int)
+                or self.impact_parameter_frames < 1):
+            raise VelocityArgumentError("impact_parameter_frames", self.impact_parameter_frames, "None or an integer ≥ 1")
+        if self.impact_parameter_stat not in ("mean", "median"):
+            raise VelocityArgumentError("impact_parameter_stat", self.impact_parameter_stat, "mean, median")
         if self.foot_point not in ("boxes", "tracker", "contact"):
             raise VelocityArgumentError("foot_point", self.foot_point, "boxes, tracker, contact")
         if not (math.isfinite(self.contact_reach_frames) and self.contact_reach_frames >= 0):
@@ -332,6 +375,8 @@ def pre_impact_velocity(
     max_window_frames: int | None = None,
     order: int = 1,
     loss: str = "linear",
+    trim_end_sigma: float | None = None,
+    jump_m: float | None = None,
 ) -> PreImpact:
     """Velocity over ``[contact − window, contact]`` from one track's positions (T,), (T, 2).
 
@@ -347,6 +392,15 @@ def pre_impact_velocity(
     ``e − window`` (span ≥ window / 2). ``sigma_m`` is the position noise (default: estimated
     from the track). ``loss`` (``fit`` only): ``linear`` (least squares) or a robust loss of
     :func:`scipy.optimize.least_squares` (``soft_l1``, ``huber``, ``cauchy``; scale 1.5 σ).
+    ``trim_end_sigma`` (``fit`` only; None disables): while the window's last position lies
+    more than this many σ (2-D distance) off the fitted line and more than the minimum number
+    of positions are left, that position is dropped and the line refitted — the last frames
+    before a contact are the ones most often spoilt (a foot hidden behind the boards or the
+    opponent), and a line's slope is most sensitive to its end rows. ``jump_m`` (``fit``
+    only; None disables): where consecutive positions of the window lie more than this many
+    metres per frame apart, only the positions after the last such step are fitted (when at
+    least the minimum number are left): the track changed players, or one of the two rows is
+    off.
     Raises :class:`VelocityError` naming the track and frames.
     """
     if loss not in ("linear", "soft_l1", "huber", "cauchy"):
@@ -392,11 +446,29 @@ def pre_impact_velocity(
             break
         reach = min(longest, reach + max(1, window_frames // 2))
     fs, ps = f[sel], p[sel]
+    if jump_m is not None and len(fs) > need:
+        steps = np.hypot(*np.diff(ps, axis=0).T) > jump_m * np.diff(fs)
+        if steps.any():
+            cut = int(np.flatnonzero(steps)[-1]) + 1
+            if len(fs) - cut >= need:
+                fs, ps = fs[cut:], ps[cut:]
     if len(fs) < need:
         raise VelocityError(
             f"{label}pre-impact fit over frames {contact_frame - reach}–{contact_frame} "
             f"needs ≥ {need} finite positions, found {len(fs)}"
         )
+    A, coef = _line_fit(fs, ps, contact_frame, fps, order, need, var, loss)
+    if trim_end_sigma is not None:
+        while len(fs) > need and float(np.hypot(*(A[-1] @ coef - ps[-1]))) > trim_end_sigma * math.sqrt(var):
+            fs, ps = fs[:-1], ps[:-1]
+            A, coef = _line_fit(fs, ps, contact_frame, fps, order, need, var, loss)
+    var_b = var * float(np.linalg.inv(A.T @ A)[1, 1])
+    return PreImpact(coef[0], coef[1], var_b * np.eye(2), len(fs))
+
+
+def _line_fit(fs: npt.NDArray[np.int64], ps: FloatArray, contact_frame: int, fps: float, order: int, need: int,
+              var: float, loss: str) -> tuple[FloatArray, FloatArray]:
+    """(design matrix, coefficients (k, 2)) of the pre-impact line (or parabola) in time from contact."""
     t = (fs - contact_frame) / fps
     cols = [np.ones_like(t), t] + ([t**2 / 2] if order == 2 and len(fs) >= need + 1 else [])
     A = np.stack(cols, axis=1)
@@ -408,8 +480,27 @@ def pre_impact_velocity(
             sol = least_squares(lambda c, ax=ax: (A @ c - ps[:, ax]) / math.sqrt(var), coef[:, ax],
                                 loss=loss, f_scale=1.5)
             coef[:, ax] = sol.x
-    var_b = var * float(np.linalg.inv(A.T @ A)[1, 1])
-    return PreImpact(coef[0], coef[1], var_b * np.eye(2), len(fs))
+    return A, np.asarray(coef, dtype=float)
+
+
+def _spikes(frames: npt.NDArray[np.int64], track_ids: npt.NDArray[Any], xy: FloatArray,
+            jump_m: float) -> npt.NDArray[np.bool_]:
+    """(N,) rows (sorted by track, frame) whose finite position lies more than ``jump_m`` per
+    frame from both the previous and the next finite row of its track (each ≤ 2 frames away),
+    while those two lie within ``jump_m`` per frame of each other: a one-frame glitch."""
+    out = np.zeros(len(frames), dtype=bool)
+    ok = np.flatnonzero(np.isfinite(xy).all(axis=1))
+    if len(ok) < 3:
+        return out
+    f, t, p = frames[ok], track_ids[ok], xy[ok]
+    prev_gap, next_gap, span = f[1:-1] - f[:-2], f[2:] - f[1:-1], f[2:] - f[:-2]
+    same = (t[1:-1] == t[:-2]) & (t[2:] == t[1:-1]) & (prev_gap <= 2) & (next_gap <= 2)
+    d_prev = np.hypot(*(p[1:-1] - p[:-2]).T)
+    d_next = np.hypot(*(p[2:] - p[1:-1]).T)
+    d_span = np.hypot(*(p[2:] - p[:-2]).T)
+    spike = same & (d_prev > jump_m * prev_gap) & (d_next > jump_m * next_gap) & (d_span <= jump_m * span)
+    out[ok[1:-1][spike]] = True
+    return out
 
 
 def _forward_filter(
@@ -619,7 +710,8 @@ def _boards_stops(v: pd.DataFrame, d: FloatArray, into: FloatArray, cfg: ImpactC
     fr, tid, d, into = fr[order], tid[order], d[order], into[order]
     same_next = np.r_[tid[1:] == tid[:-1], False]
     nxt = np.r_[fr[1:], np.iinfo(np.int64).max]
-    reach = cfg.boards_distance_m + np.clip(into, 0, None) * cfg.refine_max_frames / fps
+    ahead = cfg.refine_max_frames if cfg.boards_stop_reach_frames is None else cfg.boards_stop_reach_frames
+    reach = cfg.boards_distance_m + np.clip(into, 0, None) * ahead / fps
     stop = ((~same_next | (nxt - fr > cfg.merge_gap_frames + 1)) & (fr < last_frame - cfg.merge_gap_frames - 1)
             & (into >= cfg.min_closing_mps) & (d <= reach))
     return [(int(f), int(f), t) for f, t in zip(fr[stop], tid[stop], strict=True)]
@@ -725,7 +817,7 @@ def _candidate_table(tracks: pd.DataFrame, xy_m: FloatArray, fps: float, window_
 def _closing_by_impact_parameter(
     fa: npt.NDArray[np.int64], xa: FloatArray, fb: npt.NDArray[np.int64], xb: FloatArray,
     f_end: int, window: int, dv: FloatArray, dv_cov: FloatArray, r: float, bias_m: float,
-    sigma_a: float, sigma_b: float,
+    sigma_a: float, sigma_b: float, n_frames: int | None = None, stat: str = "mean",
 ) -> tuple[float, float]:
     """Closing velocity from the relative velocity and the impact parameter.
 
@@ -742,15 +834,17 @@ def _closing_by_impact_parameter(
     u = dv / speed
     common, ia, ib = np.intersect1d(fa, fb, assume_unique=True, return_indices=True)
     sel = (common >= f_end - 3 * window) & (common <= f_end)
-    ia, ib = ia[sel][-(window + 1):], ib[sel][-(window + 1):]
+    keep = window + 1 if n_frames is None else n_frames
+    ia, ib = ia[sel][-keep:], ib[sel][-keep:]
     dp = xb[ib] - xa[ia]
     ok = np.isfinite(dp).all(axis=1)
     dp = dp[ok]
-    var_beta = 2 * bias_m**2 + (sigma_a**2 + sigma_b**2) / max(len(dp), 1)
+    var_beta = 2 * bias_m**2 + (sigma_a**2 + sigma_b**2) / max(len(dp), 1) * (math.pi / 2 if stat == "median" else 1.0)
     if len(dp) == 0:
         beta2 = 0.0
     else:
-        beta = float(np.mean(u[0] * dp[:, 1] - u[1] * dp[:, 0]))
+        offsets = u[0] * dp[:, 1] - u[1] * dp[:, 0]
+        beta = float(np.median(offsets) if stat == "median" else np.mean(offsets))
         beta2 = max(beta**2 - var_beta, 0.0)
     ratio2 = min(beta2 / r**2, 1.0)
     cos = float(np.sqrt(1.0 - ratio2))
@@ -1022,6 +1116,15 @@ def find_impacts(
             xy_fit = np.where(use[:, None], xy_tr, xy_fit)
             xy_head = np.where(use[:, None], xy_tr, base)
     xy_cand = xy_head
+    if cfg.jump_m is not None:
+        fr_all = tr["frame"].to_numpy(dtype=np.int64)
+        tid_all = tr["track_id"].to_numpy()
+        glitch = _spikes(fr_all, tid_all, xy_fit, cfg.jump_m) | _spikes(fr_all, tid_all, xy_head, cfg.jump_m)
+        if glitch.any():
+            xy_fit, xy_head = xy_fit.copy(), xy_head.copy()
+            xy_fit[glitch] = np.nan
+            xy_head[glitch] = np.nan
+            xy_cand = xy_head.copy()
     if cfg.interpolated_rows == "search" and "interpolated" in tr.columns:
         interp = tr["interpolated"].fillna(False).to_numpy(dtype=bool)
         if interp.any():
@@ -1101,8 +1204,10 @@ def find_impacts(
                 fr, xy, _ = per_track[tid]
                 if s["kind"] == "player-boards":
                     xy = head_xy[tid]
+                trim = cfg.boards_trim_sigma if s["kind"] == "player-boards" else cfg.pairs_trim_sigma
                 pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid,
-                                                order=cfg.pre_order, loss=cfg.pre_loss)
+                                                order=cfg.pre_order, loss=cfg.pre_loss, trim_end_sigma=trim,
+                                                jump_m=cfg.jump_m)
         except VelocityError as exc:
             if s["source"] == "candidate":
                 continue  # a contact seen without a usable approach is not measured
@@ -1138,7 +1243,8 @@ def find_impacts(
                 ta, tb = per_track[s["a"]], per_track[s["b"]]
                 closing, var_c = _closing_by_impact_parameter(
                     ta[0], ta[1], tb[0], tb[1], f_end, W, dv, pa.v_cov + pb.v_cov,
-                    cfg.contact_radius_m, cfg.bias_m, sigma[s["a"]], sigma[s["b"]],
+                    cfg.contact_radius_m, cfg.bias_m, sigma[s["a"]], sigma[s["b"]], cfg.impact_parameter_frames,
+                    cfg.impact_parameter_stat,
                 )
                 if cfg.closing_method == "impulse":
                     delta = relative_velocity_change(ta[:2], tb[:2], f_end, f, fps, W, cfg.post_window_frames)
