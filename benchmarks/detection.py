@@ -291,6 +291,58 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
         return {"subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
                 "geometry pass + point refiner": points["geometry pass + point refiner"],
                 **{f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in r6.items()}}
+    if which == "r7":
+        # round 7: weak refiner peaks kept where a camera fitted to the frame's points projects a
+        # landmark of their group (LandmarkPointDecodeConfig.geometry_threshold), and variants
+        g = replace(base, geometry_threshold=0.1)
+        r7 = {
+            "geometry ≥ 0.1 within 2 px": g,
+            "geometry ≥ 0.1 within 1.5 px": replace(g, geometry_px=1.5),
+            "geometry ≥ 0.1 within 3 px": replace(g, geometry_px=3.0),
+            "geometry ≥ 0.05 within 2 px": replace(g, geometry_threshold=0.05),
+            "geometry ≥ 0.15 within 2 px": replace(g, geometry_threshold=0.15),
+            "geometry ≥ 0.1 within 2 px, ≥ 4 inliers": replace(g, geometry_min_inliers=4),
+            "geometry ≥ 0.1 within 2 px, ≥ 10 inliers": replace(g, geometry_min_inliers=10),
+            "geometry ≥ 0.1 within 2 px, drop > 8 px": replace(g, geometry_drop_px=8.0),
+            "geometry ≥ 0.1 within 2 px, drop > 4 px": replace(g, geometry_drop_px=4.0),
+            "geometry ≥ 0.1 within 2 px, threshold 0.4": replace(g, threshold=0.4),
+            "geometry ≥ 0.1 within 2 px, candidates ≥ 0.1": replace(g, candidate_threshold=0.1),
+            "geometry ≥ 0.1 within 2 px, cold start": replace(g, geometry_cold_start=True),
+            "geometry ≥ 0.1 within 2 px, cold start, ≥ 5 inliers": replace(g, geometry_cold_start=True, geometry_min_inliers=5),
+            "geometry ≥ 0.1 within 2 px, cold start, drop > 4 px": replace(g, geometry_cold_start=True, geometry_drop_px=4.0),
+            "geometry ≥ 0.1 within 2 px, cold start, drop > 6 px": replace(g, geometry_cold_start=True, geometry_drop_px=6.0),
+            "geometry ≥ 0.1 within 2 px, cold start, drop > 4 px, candidates ≥ 0.1": replace(
+                g, geometry_cold_start=True, geometry_drop_px=4.0, candidate_threshold=0.1),
+            "geometry ≥ 0.1 within 2 px, cold start, drop > 4 px, threshold 0.2": replace(
+                g, geometry_cold_start=True, geometry_drop_px=4.0, threshold=0.2),
+        }
+        return {"subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
+                "geometry pass + point refiner": points["geometry pass + point refiner"],
+                **{f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in r7.items()}}
+    if which == "r7b":
+        # round 7, second tuning round: the better r7 parts combined
+        g = replace(base, geometry_threshold=0.1, geometry_px=3.0, geometry_cold_start=True)
+        r7b = {
+            "geometry ≥ 0.1 within 3 px, cold start": g,
+            "geometry ≥ 0.05 within 3 px, cold start": replace(g, geometry_threshold=0.05),
+            "geometry ≥ 0.1 within 4 px, cold start": replace(g, geometry_px=4.0),
+            "geometry ≥ 0.1 within 3 px, cold start, candidates ≥ 0.1": replace(g, candidate_threshold=0.1),
+            "geometry ≥ 0.1 within 3 px, cold start, drop > 12 px": replace(g, geometry_drop_px=12.0),
+            "geometry ≥ 0.1 within 3 px, cold start, fit RMS ≤ 0.5 m": replace(g, geometry_max_rmse_m=0.5),
+        }
+        return {"geometry pass + point refiner": points["geometry pass + point refiner"],
+                **{f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in r7b.items()}}
+    if which == "final7":
+        # round 7's held-out comparison: the default (refiner off), v3 as shipped in round 6, the choice
+        g = replace(base, geometry_threshold=0.1, geometry_px=3.0, geometry_cold_start=True)
+        return {
+            "subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
+            "geometry pass + point refiner, round-6 decoding": {**lp, "landmark_points_config": replace(
+                base, geometry_threshold=None, geometry_drop_px=None, geometry_cold_start=False)},
+            "geometry pass + point refiner, geometry ≥ 0.1 within 3 px, cold start": {**lp, "landmark_points_config": g},
+            "geometry pass + point refiner, geometry ≥ 0.1 within 3 px, cold start, drop > 12 px (not chosen)": {
+                **lp, "landmark_points_config": replace(g, geometry_drop_px=12.0)},
+        }
     if which == "decode":
         return {k: v for k, v in points.items() if k == "geometry pass + point refiner" or (k.startswith("geometry pass + point refiner, ")
                 and k.split(", ", 1)[1].startswith(("circle", "corroborated", "fallback", "threshold 0.3",
@@ -383,9 +435,9 @@ def main() -> None:
     ap.add_argument("--refiner-dir", type=Path, default=None, help="refiner files (default: models/)")
     ap.add_argument("--landmarks", action="store_true", help="landmark decoders side by side (one run) instead")
     ap.add_argument("--landmark-points-dir", type=Path, default=None, help="landmark point refiner files (default: models/)")
-    ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final", "r6"), default="all",
+    ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final", "r6", "r7", "r7b", "final7"), default="all",
                     help="which landmark decoders (--landmarks): all, the point refiner's variants, its round-5 decode options, "
-                         "the final comparison, or the round-6 candidates (r6)")
+                         "the final comparison, the round-6 candidates (r6), round 7's geometric check (r7, r7b) and its held-out comparison (final7)")
     args = ap.parse_args()
     import torch
 

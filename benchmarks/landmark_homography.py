@@ -16,6 +16,8 @@ on or off (default: the detector's default), e.g.
 (:class:`tasks.detection.landmark_point.LandmarkPointDecodeConfig`, on top of the manifest's
 ``decode``; values are JSON, else strings), e.g. ``--landmark-points-decode
 corroborated_threshold=0.1 corroborate=both``.
+``--loo-max-inliers N`` sets :func:`tasks.homography.localize_chunk`'s leave-one-out check
+(frames with 4..N inliers; 0 = off).
 
 Every other argument goes to ``benchmarks/homography.py`` unchanged.
 """
@@ -27,6 +29,7 @@ import functools
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 for p in (ROOT, ROOT / "benchmarks"):
@@ -51,7 +54,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-per-frame", action="store_true",
                     help="do not run the published per-frame method (its cold-start fit costs ≈ 3 s per fixed-view "
                          "frame here); its columns then read coverage 0 / NaN")
+    ap.add_argument("--loo-max-inliers", type=int, default=None,
+                    help="localize_chunk's leave-one-out check of fits with 4..N inliers (0 = off; default: its default)")
+    ap.add_argument("--loo-groups", default=None,
+                    help="comma-separated groups the leave-one-out check may drop ('any': every group; default: its default)")
     args, rest = ap.parse_known_args(argv)
+    loo_kw: dict[str, Any] = {}
+    if args.loo_max_inliers is not None:
+        loo_kw["loo_max_inliers"] = args.loo_max_inliers
+    if args.loo_groups is not None:
+        loo_kw["loo_groups"] = () if args.loo_groups == "any" else tuple(args.loo_groups.split(","))
+    if loo_kw:
+        bench.localize_chunk = functools.partial(bench.localize_chunk, **loo_kw)
     if args.skip_per_frame:
         from tasks.homography.types import FrameHomography
 
@@ -90,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
 
     bench.get_landmark_detector = functools.update_wrapper(detector, get_landmark_detector)  # type: ignore[assignment]
     print(f"landmark_refine={args.landmark_refine} landmark_points={args.landmark_points or 'default'}"
+          + "".join(f" {k}={v}" for k, v in loo_kw.items())
           + (f" landmark_points_config={lp_config}" if lp_config is not None else ""))
     return int(bench.main(rest))
 

@@ -88,6 +88,19 @@ class LandmarkPointDecodeConfig:
             RinkNet missed), ``first`` (RinkNet's points), or ``both``.
         corroborate_px: see ``corroborated_threshold``.
         fallback_px: see ``merge``.
+        geometry_threshold: when set (Round 7), after merging, a camera is fitted to the frame's
+            points (:func:`tasks.homography.measure_frame`, identities from the geometry pass's
+            fit, no cold start) and a refiner peak below its threshold but ≥ this is kept when
+            the fitted camera projects a template landmark of its group within ``geometry_px``
+            that has no point yet (one peak per projection, nearest first). None: off.
+        geometry_px: see ``geometry_threshold``.
+        geometry_min_inliers: fewest inliers of that fit before weak peaks are added.
+        geometry_max_rmse_m: largest inlier reprojection RMS (m on the ice) of that fit.
+        geometry_drop_px: when set (and the fit holds), a point of the merged set farther than
+            this from every in-image projection of its group is dropped. None: off.
+        geometry_cold_start: that fit may search identities without a prior (the bounded search
+            of the geometry pass) when neither the geometry pass nor the previous frame's fit
+            gives one.
     """
 
     candidate_threshold: float = 0.15
@@ -104,6 +117,12 @@ class LandmarkPointDecodeConfig:
     corroborate: str = "located"
     corroborate_px: float = 3.0
     fallback_px: float = 16.0
+    geometry_threshold: float | None = None
+    geometry_px: float = 2.0
+    geometry_min_inliers: int = 6
+    geometry_max_rmse_m: float = 0.3
+    geometry_drop_px: float | None = None
+    geometry_cold_start: bool = False
 
     def group_thresholds(self) -> FloatArray:
         """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
@@ -118,15 +137,20 @@ class LandmarkPointDecodeConfig:
         for _g, t in norm:
             if not 0.0 < t < 1.0:
                 raise InvalidArgumentError("group_threshold", t, "thresholds in (0, 1)")
-        for name in ("candidate_threshold", "threshold") + (() if self.corroborated_threshold is None else ("corroborated_threshold",)):
+        optional = tuple(n for n in ("corroborated_threshold", "geometry_threshold") if getattr(self, n) is not None)
+        for name in ("candidate_threshold", "threshold", *optional):
             v = getattr(self, name)
             if not 0.0 < v < 1.0:
                 raise InvalidArgumentError(name, v, "a number in (0, 1)")
         if self.corroborate not in CORROBORATE:
             raise InvalidArgumentError("corroborate", self.corroborate, " or ".join(CORROBORATE))
-        for name in ("nms_px", "cover_px", "merge_px", "corroborate_px", "fallback_px"):
+        for name in ("nms_px", "cover_px", "merge_px", "corroborate_px", "fallback_px", "geometry_px", "geometry_max_rmse_m"):
             if not getattr(self, name) > 0:
                 raise InvalidArgumentError(name, getattr(self, name), "a number > 0")
+        if self.geometry_drop_px is not None and not self.geometry_drop_px > 0:
+            raise InvalidArgumentError("geometry_drop_px", self.geometry_drop_px, "None or a number > 0")
+        if self.geometry_min_inliers < 4:
+            raise InvalidArgumentError("geometry_min_inliers", self.geometry_min_inliers, "an integer >= 4")
         if self.interior_px < 0:
             raise InvalidArgumentError("interior_px", self.interior_px, "a number >= 0")
         if self.max_crops < 1:
@@ -352,6 +376,76 @@ def merge_points(
     return LandmarkDetections(uv[order], sc[order], gr[order])
 
 
+def geometry_check(
+    merged: LandmarkDetections,
+    weak: LandmarkDetections,
+    prior_H: npt.ArrayLike | None,
+    image_wh: tuple[int, int],
+    config: LandmarkPointDecodeConfig,
+    allow_cold_start: bool = False,
+) -> tuple[LandmarkDetections, npt.NDArray[np.float64] | None]:
+    """Round 7's geometric consistency step (``config.geometry_threshold``) for one frame.
+
+    Fits a camera to ``merged`` (identities from ``prior_H``, the geometry pass's image→rink
+    homography of this frame; no cold start), projects the template's landmarks, and adds the
+    ``weak`` peaks (below their threshold) that lie within ``geometry_px`` of an in-image
+    projection of their group which has no ``merged`` point within ``merge_px`` (one peak per
+    projection, nearest pairs first); with ``geometry_drop_px``, drops ``merged`` points
+    farther than that from every in-image projection of their group. Returns the points
+    (sorted by score) and the fit's homography (None when there was no acceptable fit; the
+    points are then ``merged`` unchanged)."""
+    from tasks.detection.landmark_refine import _REFINE_IDENTITY
+    from tasks.homography.camera_fit import project
+    from tasks.homography.identity import catalogue
+    from tasks.homography.measure import MeasureConfig, measure_frame
+    from tasks.rink import NHL
+
+    if (prior_H is None and not allow_cold_start) or len(merged) < config.geometry_min_inliers:
+        return merged, None
+    W, H = int(image_wh[0]), int(image_wh[1])
+    px = W / 1280.0
+    fit = measure_frame(merged, NHL, prior_H, image_wh=(W, H), config=MeasureConfig(identity=_REFINE_IDENTITY),
+                        allow_cold_start=allow_cold_start)
+    if fit.H is None or fit.camera is None or fit.n_inliers < config.geometry_min_inliers or not (
+        fit.reproj_rmse_m <= config.geometry_max_rmse_m
+    ):
+        return merged, None
+    cat = catalogue(NHL)
+    uv, depth = project(fit.camera, cat.xy, (W, H))
+    inimg = (depth > 0) & np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    puv = uv[inimg]
+    pgr = np.asarray(cat.group_of)[inimg]
+    keep = np.ones(len(merged), bool)
+    if config.geometry_drop_px is not None and len(merged):
+        d = np.hypot(merged.uv[:, None, 0] - puv[None, :, 0], merged.uv[:, None, 1] - puv[None, :, 1])
+        d = np.where(np.asarray(merged.group)[:, None] == pgr[None, :], d, np.inf)
+        keep = d.min(axis=1, initial=np.inf) <= config.geometry_drop_px * px
+    base = merged[np.flatnonzero(keep)]
+    add = np.zeros(len(weak), bool)
+    if len(weak) and len(puv):
+        if len(base):
+            db = np.hypot(base.uv[:, None, 0] - puv[None, :, 0], base.uv[:, None, 1] - puv[None, :, 1])
+            db = np.where(np.asarray(base.group)[:, None] == pgr[None, :], db, np.inf)
+            taken: npt.NDArray[np.bool_] = np.asarray((db <= config.merge_px * px).any(axis=0), bool)
+        else:
+            taken = np.zeros(len(puv), bool)
+        dw = np.hypot(weak.uv[:, None, 0] - puv[None, :, 0], weak.uv[:, None, 1] - puv[None, :, 1])
+        dw = np.where((np.asarray(weak.group)[:, None] == pgr[None, :]) & ~taken[None, :], dw, np.inf)
+        a, b = np.nonzero(dw <= config.geometry_px * px)
+        used: set[int] = set()
+        for j in np.argsort(dw[a, b], kind="stable"):
+            if add[a[j]] or int(b[j]) in used:
+                continue
+            used.add(int(b[j]))
+            add[a[j]] = True
+    w = weak[np.flatnonzero(add)]
+    uv_all = np.concatenate([base.uv, w.uv]).astype(np.float32)
+    sc = np.concatenate([base.score, w.score]).astype(np.float32)
+    gr = np.concatenate([np.asarray(base.group), np.asarray(w.group)]) if len(uv_all) else np.zeros(0, dtype=str)
+    order = np.argsort(-sc, kind="stable")
+    return LandmarkDetections(uv_all[order], sc[order], gr[order]), fit.H
+
+
 # --- model files and runtime ---------------------------------------------------------------
 
 
@@ -411,6 +505,8 @@ class FrameLandmarkInput:
         scale_xy: (sx, sy) RinkNet input size / frame size.
         stride: RinkNet's output stride.
         located: template landmarks projected by the geometry pass's camera (or None).
+        prior_H: (3, 3) image→rink homography of the geometry pass's fit of this frame (or None):
+            the identity prior of ``geometry_threshold``'s fit.
     """
 
     first: LandmarkDetections
@@ -419,6 +515,7 @@ class FrameLandmarkInput:
     scale_xy: tuple[float, float] = (1.0, 1.0)
     stride: int = 4
     located: LandmarkDetections | None = None
+    prior_H: npt.NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         if (self.heat is None) != (self.reg is None):
@@ -472,6 +569,7 @@ class LandmarkPointRefiner:
         if n_groups != len(LANDMARK_GROUPS):
             raise ModelError(f"landmark refiner has {n_groups} groups; expected {len(LANDMARK_GROUPS)} ({LANDMARK_GROUPS})")
         self.config = config or LandmarkPointDecodeConfig(**manifest.get("decode", {}))
+        self._prev_fit_H: npt.NDArray[np.float64] | None = None  # geometry_threshold's last fit
 
     def centres(self, frame_wh: tuple[int, int], inp: FrameLandmarkInput) -> npt.NDArray[np.int64]:
         """Crop centres (C, 2) of one frame from its candidates."""
@@ -547,6 +645,35 @@ class LandmarkPointRefiner:
             e = s + len(rg)
             W = f.shape[1]
             refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, self.config, W, self.anchors(inp))
-            out.append(merge_points(inp.first, refined, rg, self.config, W))
+            merged = merge_points(inp.first, refined, rg, self.config, W)
+            if self.config.geometry_threshold is not None:
+                merged = self._geometry(merged, refined, heat[s:e], off[s:e], rg, inp, (W, f.shape[0]))
+            out.append(merged)
             s = e
         return out
+
+    def _geometry(
+        self, merged: LandmarkDetections, refined: LandmarkDetections, heat: npt.NDArray[np.float32],
+        off: npt.NDArray[np.float32], regions: npt.NDArray[np.int64], inp: FrameLandmarkInput, image_wh: tuple[int, int],
+    ) -> LandmarkDetections:
+        """``merged`` after :func:`geometry_check` with the frame's weak refiner peaks."""
+        from dataclasses import replace
+
+        cfg = self.config
+        low = replace(cfg, threshold=float(cfg.geometry_threshold or 0.0), group_threshold=(), corroborated_threshold=None)
+        allp = decode_crops(heat, off, regions, self.crop, low, image_wh[0])
+        px = image_wh[0] / 1280.0
+        weak = np.ones(len(allp), bool)
+        for i in range(len(allp)):
+            same = refined.group == allp.group[i]
+            if same.any() and np.hypot(*(refined.uv[same] - allp.uv[i]).T).min() <= cfg.nms_px * px:
+                weak[i] = False
+        prior = inp.prior_H if inp.prior_H is not None else self._prev_fit_H
+        pts, H = geometry_check(merged, allp[np.flatnonzero(weak)], prior, image_wh, cfg,
+                                allow_cold_start=cfg.geometry_cold_start)
+        self._prev_fit_H = H
+        return pts
+
+    def reset(self) -> None:
+        """Forget the previous frame's camera fit (``geometry_threshold``; call between videos)."""
+        self._prev_fit_H = None

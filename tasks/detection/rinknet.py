@@ -497,7 +497,8 @@ class RinkNetDetector:
                         from tasks.detection.landmark_point import FrameLandmarkInput
 
                         lp_inputs.append(FrameLandmarkInput(
-                            lm_j, lh[j] if raw_j is None else raw_j, lr[j], (sx, sy), STRIDE, located_j))
+                            lm_j, lh[j] if raw_j is None else raw_j, lr[j], (sx, sy), STRIDE, located_j,
+                            self._lm_prev_H if located_j is not None else None))
                 if lp_inputs:  # one batched refiner call for the chunk's full-scale landmarks
                     refined = self.landmark_points.refine(chunk, lp_inputs)
                     rows = [(p, r, s) for (p, _l, s), r in zip(rows, refined, strict=True)]
@@ -550,6 +551,8 @@ class RinkNetDetector:
         named ``reset``, which the flows take for a per-chunk stateful backend)."""
         self._lm_prev_H = None
         self._lm_misses = 0
+        if self.landmark_points is not None:
+            self.landmark_points.reset()
 
     def detect(self, frames: Sequence[Frame]) -> list[Detections]:
         return self.detect_all(frames)[0]

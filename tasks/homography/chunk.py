@@ -13,9 +13,10 @@ import numpy as np
 import numpy.typing as npt
 
 from tasks.detection.types import LandmarkDetections
-from tasks.homography.camera_fit import fit_shared_centre
+from tasks.homography.camera_fit import fit_shared_centre, project
+from tasks.homography.identity import catalogue
 from tasks.homography.interframe import InterframeConfig, InterframeTracker
-from tasks.homography.measure import MeasureConfig, measure_frame
+from tasks.homography.measure import MeasureConfig, _fit_fixed_centre, measure_frame
 from tasks.homography.types import CameraPrior, FrameHomography, LocalisationError
 from tasks.rink import NHL, RinkTemplate
 
@@ -55,6 +56,9 @@ def localize_chunk(
     cold_start_every: int = 15,
     retry_below: float = 0.9,
     shared_centre: bool = False,
+    loo_max_inliers: int = 0,
+    loo_px: float = 6.0,
+    loo_groups: tuple[str, ...] = ("circle_point",),
 ) -> ChunkLocalisation:
     """Measure every frame of a chunk and register consecutive frames.
 
@@ -72,7 +76,18 @@ def localize_chunk(
             frames are measured (or the view is zoomed in), triangulate one camera position from
             the measured frames and measure the chunk again with it (pan/tilt/roll/focal only).
             Not yet shown to help on the benchmark clips.
+        loo_max_inliers: leave-one-out check of fits with few inliers (Round 7; 0 = off): a
+            measured frame with 4 to this many inliers is refitted without each inlier in turn
+            (camera position kept); when the best of those fits explains the other inliers within
+            the inlier threshold and places the left-out point more than ``loo_px`` (px at
+            1280 px wide) from its detection, that point is dropped and its fit used — so one
+            wrong point cannot decide a frame that sees only a few landmarks.
+        loo_px: see ``loo_max_inliers``.
+        loo_groups: the landmark groups a left-out point may belong to (empty: any group);
+            circle points are the detectors' least precise group (docs/benchmarks/detection.md).
     """
+    if loo_max_inliers < 0 or not loo_px > 0:
+        raise LocalisationError(f"localize_chunk: need loo_max_inliers >= 0 and loo_px > 0, got {loo_max_inliers}, {loo_px}")
     if cold_start_every < 1 or max_carry_frames < 1:
         raise LocalisationError(
             f"localize_chunk: cold_start_every and max_carry_frames must be >= 1, got {cold_start_every}, {max_carry_frames}"
@@ -103,12 +118,13 @@ def localize_chunk(
         raise LocalisationError(f"localize_chunk: {n} frames but {len(landmarks)} landmark lists")
     Hp = None if prev_H is None else np.asarray(prev_H, dtype=np.float64)
     args = (landmarks, inter, rink, image_wh, Hp, first_has_prev, measure_config, max_carry_frames, cold_start_every)
-    measured, carried = _measure_pass(*args, prior, None)
+    loo = (loo_max_inliers, loo_px, loo_groups)
+    measured, carried = _measure_pass(*args, prior, None, *loo)
     centre = _shared_centre(measured, image_wh, measure_config, retry_below) if shared_centre else None
     if centre is not None:
         # a second pass with the camera position the chunk's measurements triangulate: zoomed-in
         # views then need 3 landmarks and are no longer ambiguous (which end-zone circle?)
-        measured2, carried2 = _measure_pass(*args, prior, centre)
+        measured2, carried2 = _measure_pass(*args, prior, centre, *loo)
         if sum(m.H is not None for m in measured2) >= sum(m.H is not None for m in measured):
             measured, carried = measured2, carried2
     return ChunkLocalisation(measured, inter, last_gray, carried)
@@ -124,6 +140,7 @@ def _measure_pass(
     landmarks: Sequence[LandmarkDetections], inter: list[FloatArray | None], rink: RinkTemplate,
     image_wh: tuple[int, int], prev_H: FloatArray | None, first_has_prev: bool, measure_config: MeasureConfig,
     max_carry_frames: int, cold_start_every: int, prior: CameraPrior, centre: FloatArray | None,
+    loo_max_inliers: int = 0, loo_px: float = 6.0, loo_groups: tuple[str, ...] = (),
 ) -> tuple[list[FrameHomography], FloatArray | None]:
     """Measure every frame, carrying the latest homography through the registrations."""
     measured: list[FrameHomography] = []
@@ -146,10 +163,44 @@ def _measure_pass(
             lm, rink, carried, image_wh=image_wh, prior=prior, config=measure_config, allow_cold_start=cold,
             camera_centre_m=centre,
         )
+        if res.H is not None and 4 <= res.n_inliers <= loo_max_inliers:
+            res = leave_one_out(res, rink, image_wh, prior, measure_config, loo_px, loo_groups)
         measured.append(res)
         if res.H is not None:
             carried, age = res.H, 0
     return measured, carried
+
+
+def leave_one_out(
+    res: FrameHomography, rink: RinkTemplate, image_wh: tuple[int, int], prior: CameraPrior, config: MeasureConfig,
+    loo_px: float,
+    groups: tuple[str, ...] = (),
+) -> FrameHomography:
+    """``res`` without the one inlier the others contradict (see ``localize_chunk``'s
+    ``loo_max_inliers``), or ``res`` unchanged."""
+    if res.camera is None or len(res.uv_px) < 4:
+        return res
+    thr = config.ransac_px * image_wh[0] / 1280.0
+    uv = np.asarray(res.uv_px, np.float64)
+    xy = np.asarray(res.xy_m, np.float64)
+    names = list(res.names)
+    cat = catalogue(rink)
+    best: tuple[float, FrameHomography] | None = None
+    for i in range(len(uv)):
+        if groups and (names[i] not in cat.index or cat.group_of[cat.index[names[i]]] not in groups):
+            continue
+        m = np.arange(len(uv)) != i
+        fit = _fit_fixed_centre(uv[m], xy[m], [n for n, k in zip(names, m, strict=True) if k], res.n_landmarks,
+                                res.camera, rink, image_wh, prior, config)
+        if fit.H is None or fit.camera is None or fit.n_inliers < len(uv) - 1:
+            continue
+        p_rest, _ = project(fit.camera, xy[m], image_wh)
+        p_out, d_out = project(fit.camera, xy[i : i + 1], image_wh)
+        rest = float(np.linalg.norm(p_rest - uv[m], axis=1).max())
+        off = float(np.linalg.norm(p_out[0] - uv[i])) if d_out[0] > 0 else np.inf
+        if rest <= thr and off > loo_px * image_wh[0] / 1280.0 and (best is None or off / max(rest, 0.5) > best[0]):
+            best = (off / max(rest, 0.5), fit)
+    return res if best is None else best[1]
 
 
 def _shared_centre(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -491,3 +492,40 @@ def test_the_cache_builder_renders_the_camera_modes_it_is_given_and_records_them
     assert data.info["cache_meta"]["modes"] == ["zoom"]
     again = LandmarkPointData.load(tmp_path / "c.npz")
     assert again.info["cache_meta"] == data.info["cache_meta"]
+
+
+def test_the_geometric_check_adds_weak_peaks_at_projected_landmarks_and_drops_unexplained_points() -> None:
+    from tasks.detection.landmark_point import geometry_check
+    from tasks.homography.simulate import visible_landmarks
+    from tasks.rink import NHL
+    from tasks.synth.camera import Camera
+
+    W, H = 1280, 720
+    cam = Camera(width_px=W, height_px=H, x_m=0.5, y_m=-28.0, z_m=10.0, pan_rad=0.15, tilt_rad=0.33, focal_px=1150.0)
+    uv, _, gr_list, _ = visible_landmarks(cam, NHL, 4.0)
+    uv = uv + np.random.default_rng(0).normal(0, 0.3, uv.shape)
+    gr = np.array(gr_list)
+    n = len(uv)
+    assert n >= 12
+    a, b = 3, 7  # two landmarks the strong peaks missed
+    rest = np.setdiff1d(np.arange(n), [a, b])
+    false = np.array([[uv[rest[0], 0] + 40.0, uv[rest[0], 1] + 25.0]])  # a strong point no landmark explains
+    merged = LandmarkDetections(np.concatenate([uv[rest], false]).astype(np.float32), np.full(len(rest) + 1, 0.9, np.float32),
+                                np.concatenate([gr[rest], gr[rest[:1]]]))
+    weak = LandmarkDetections(np.array([uv[a] + (0.8, 0.5), uv[b] + (6.0, 0.0)], np.float32), np.array([0.2, 0.25], np.float32),
+                              gr[[a, b]])
+    prior = Camera(width_px=W, height_px=H, x_m=0.5, y_m=-28.0, z_m=10.0, pan_rad=0.16, tilt_rad=0.33, focal_px=1140.0).image_to_rink()
+    cfg = LandmarkPointDecodeConfig(geometry_threshold=0.1, geometry_px=2.0)
+    pts, fit_H = geometry_check(merged, weak, prior, (W, H), cfg)
+    assert fit_H is not None and len(pts) == len(merged) + 1  # the peak 1 px from landmark a, not the one 6 px from b
+    assert np.hypot(*(pts.uv - uv[a]).T).min() < 1.0 and np.hypot(*(pts.uv - uv[b]).T).min() > 5.0
+    assert (np.diff(pts.score) <= 0).all()
+    dropped, _ = geometry_check(merged, weak, prior, (W, H), replace(cfg, geometry_drop_px=4.0))
+    assert len(dropped) == len(merged) and np.hypot(*(dropped.uv - false[0]).T).min() > 10.0
+    # no prior (and no cold start): unchanged
+    same, none_H = geometry_check(merged, weak, None, (W, H), cfg)
+    assert none_H is None and same is merged
+    with pytest.raises(InvalidArgumentError):
+        LandmarkPointDecodeConfig(geometry_threshold=1.5)
+    with pytest.raises(InvalidArgumentError):
+        LandmarkPointDecodeConfig(geometry_drop_px=0.0)

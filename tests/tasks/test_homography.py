@@ -356,3 +356,29 @@ def test_a_shared_camera_position_is_triangulated_from_frames_looking_different_
     # started 3.9 m off; zoomed views leave the distance (vs focal length) the least certain
     assert np.linalg.norm(centre - [0.5, -28.0, 10.0]) < 0.7
     assert [p.pan_rad for p in fitted] == pytest.approx([-0.6, -0.2, 0.3, 0.7], abs=0.01)
+
+
+def test_leave_one_out_drops_the_one_wrong_point_of_a_frame_with_few_landmarks() -> None:
+    from tasks.homography.chunk import leave_one_out
+    from tasks.homography.measure import MeasureConfig
+    from tasks.homography.types import CameraPrior
+
+    cam = _cam(pan_rad=-0.5, focal_px=3400.0)  # zoomed in: 8 landmarks visible
+    dets = _dets(cam, names=False, sigma=0.3)[np.array([0, 2, 4, 6])]
+    prev = _cam(pan_rad=-0.49, focal_px=3380.0).image_to_rink()
+    uv = dets.uv.copy()
+    uv[1] += (9.0, -7.0)  # one circle point 11 px off: the fit still takes it as an inlier
+    wrong = LandmarkDetections(uv, dets.score, dets.group, dets.name)
+    res = measure_frame(wrong, NHL, prev, image_wh=(W, H))
+    assert res.H is not None and res.n_inliers == 4
+    out = leave_one_out(res, NHL, (W, H), CameraPrior(), MeasureConfig(), loo_px=6.0)
+    assert out.n_inliers == 3 and _err(out.H, cam) < 0.03 < _err(res.H, cam)
+    clean = measure_frame(dets, NHL, prev, image_wh=(W, H))
+    assert leave_one_out(clean, NHL, (W, H), CameraPrior(), MeasureConfig(), loo_px=6.0) is clean
+    # through localize_chunk (one frame, the prior as the previous chunk's homography)
+    gray = [np.zeros((H, W), np.uint8)]
+    on = localize_chunk(gray, [wrong], NHL, image_wh=(W, H), prev_H=prev, loo_max_inliers=5).measured[0]
+    off = localize_chunk(gray, [wrong], NHL, image_wh=(W, H), prev_H=prev).measured[0]
+    assert on.n_inliers == 3 and off.n_inliers == 4
+    with pytest.raises(LocalisationError):
+        localize_chunk(gray, [wrong], NHL, image_wh=(W, H), loo_max_inliers=-1)
