@@ -18,6 +18,7 @@ import pandas as pd
 
 from tasks.detection.types import Detections
 from tasks.synth.camera import apply_homography
+from tasks.tracking.crossing import CrossingConfig, resolve_crossings
 from tasks.tracking.errors import TrackingInputError
 from tasks.tracking.splitting import SplitConfig, split_tracks
 from tasks.tracking.stitching import StitchConfig, apply_roster, load_roster, stitch_fragments
@@ -34,7 +35,8 @@ COLUMNS = ["frame", "track_id", "player_id", "team", "role", "x1", "y1", "x2", "
 def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[np.float32] | None] | None,
                H: npt.ArrayLike | None, fps: float, config: TrackerConfig | None = None,
                stitch: StitchConfig | bool | None = True, roster: str | Path | pd.DataFrame | None = None,
-               max_interp_s: float = 0.5, split: SplitConfig | bool = True) -> pd.DataFrame:
+               max_interp_s: float = 0.5, split: SplitConfig | bool = True,
+               crossing: CrossingConfig | bool = False) -> pd.DataFrame:
     """Track one game.
 
     Args:
@@ -49,6 +51,12 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         split: True / a :class:`SplitConfig` to cut tracks where their class votes, appearance
             or rink position say the identity changed (:mod:`tasks.tracking.splitting`), before
             teams are voted and fragments stitched; False to keep the online tracks whole.
+        crossing: True / a :class:`CrossingConfig` to undo swaps of two same-team tracks at a
+            close encounter by their rink trajectories (:mod:`tasks.tracking.crossing`, default
+            rule ``cv``, close 1.5 m), after splitting; False (default) to skip. Opt-in: on the
+            benchmark clips it fired 3 times in 42 clips (all correct; per-frame velocity bands
+            +0.05 pp) and the ``cv`` rule reads a teammates' bounce as a swap
+            (docs/benchmarks/tracking.md, round 7).
         max_interp_s: gaps of a track up to this long (missed or occluded detections) are
             filled by linear interpolation of the box; such rows have ``interpolated`` True and
             ``score`` 0. 0 disables.
@@ -123,6 +131,16 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         counters["track_splits"] = sum(why not in ("shared", "crossed") for _, _, why in cuts)
         for _, _, why in cuts:
             counters[f"track_splits_{why}"] = counters.get(f"track_splits_{why}", 0) + 1
+
+    if crossing is not False:
+        cc = crossing if isinstance(crossing, CrossingConfig) else CrossingConfig()
+        from tasks.tracking.splitting import identity_labels
+
+        new_ids, swaps = resolve_crossings(df["track_id"].to_numpy(), df["frame"].to_numpy(), _rink_points(df, Hs),
+                                           identity_labels(df["_role"].to_numpy(), df["_team"].to_numpy()), fps, cc,
+                                           feats)
+        df["track_id"] = new_ids
+        counters["crossing_swaps"] = len(swaps)
 
     # roles and teams per track
     votes = vote_roles_and_teams(df["track_id"], df["_role"], df["_team"])
