@@ -102,23 +102,27 @@ _DETECTORS_LOCK = threading.Lock()
 
 
 def _detector(kind: str, name: str, options: Mapping[str, Any], start_frame: int) -> Any:
-    """A detector instance. Stateless backends are built once per process and shared; a
-    stateful one (it has ``reset(frame)``, e.g. ``truth_replay``, which counts frames) is built
-    for each chunk and positioned at the chunk's first frame."""
+    """A detector instance. Backends are loaded once per process and shared; one with
+    per-video state keeps the models shared and gives each chunk its own state through
+    ``for_video()`` (RinkNet: the camera its landmark passes carry from frame to frame — without
+    it, chunks running at the same time would seed each other's frames and a game's result would
+    depend on the order its chunks ran in); a stateful one with ``reset(frame)`` (e.g.
+    ``truth_replay``, which counts frames) is built for each chunk and positioned at the chunk's
+    first frame."""
     key = (kind, name, json.dumps(dict(options), sort_keys=True, default=str))
     factory = resolve_stage(kind)
     if factory is None:
         raise RinkflowError(f"stage {kind} is not available ({STAGE_FUNCTIONS[kind]})")
     with _DETECTORS_LOCK:
         shared = _DETECTORS.get(key)
-    if shared is not None:
-        return shared
-    det = factory(name, **dict(options))
-    if hasattr(det, "reset"):
-        det.reset(start_frame)
-        return det
-    with _DETECTORS_LOCK:
-        return _DETECTORS.setdefault(key, det)
+    if shared is None:
+        det = factory(name, **dict(options))
+        if hasattr(det, "reset"):
+            det.reset(start_frame)
+            return det
+        with _DETECTORS_LOCK:
+            shared = _DETECTORS.setdefault(key, det)
+    return shared.for_video() if hasattr(shared, "for_video") else shared
 
 
 # --- chunk results --------------------------------------------------------------------------

@@ -28,6 +28,7 @@ All pixel settings are at the 1280-px-wide scale and scale with the frame width.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -677,3 +678,10 @@ class LandmarkPointRefiner:
     def reset(self) -> None:
         """Forget the previous frame's camera fit (``geometry_threshold``; call between videos)."""
         self._prev_fit_H = None
+
+    def for_video(self) -> LandmarkPointRefiner:
+        """A view for one video segment: the same loaded model and config, its own
+        previous-frame state (so concurrent segments do not share a camera fit)."""
+        view = copy.copy(self)
+        view.reset()
+        return view

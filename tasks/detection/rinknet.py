@@ -12,6 +12,7 @@ landmarks together; ``detect`` / :class:`RinkNetLandmarkDetector` expose each ha
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import threading
@@ -554,6 +555,20 @@ class RinkNetDetector:
         if self.landmark_points is not None:
             self.landmark_points.reset()
 
+    def for_video(self) -> RinkNetDetector:
+        """A view of this detector for one video segment (a flow chunk): the same loaded
+        models (shared, not copied) with its own landmark state — the camera carried from
+        frame to frame by the geometry pass and the point refiner. The flows share one loaded
+        detector between chunks that run concurrently, so each chunk takes a view: otherwise
+        one chunk's (or game's) last camera would seed another's first frame and the results
+        would depend on the order chunks run in."""
+        view = copy.copy(self)
+        if self.landmark_points is not None:
+            view.landmark_points = self.landmark_points.for_video()
+        view._lm_prev_H = None
+        view._lm_misses = 0
+        return view
+
     def detect(self, frames: Sequence[Frame]) -> list[Detections]:
         return self.detect_all(frames)[0]
 
@@ -606,6 +621,10 @@ class RinkNetLandmarkDetector:
 
     def __init__(self, shared: RinkNetDetector | None = None, **kwargs: Any) -> None:
         self.shared = shared or RinkNetDetector(**kwargs)
+
+    def for_video(self) -> RinkNetLandmarkDetector:
+        """A view with its own landmark state (see :meth:`RinkNetDetector.for_video`)."""
+        return RinkNetLandmarkDetector(self.shared.for_video())
 
     def detect(self, frames: Sequence[Frame]) -> list[LandmarkDetections]:
         return self.shared.detect_landmarks(frames)

@@ -135,3 +135,29 @@ def test_the_landmark_point_refiner_is_switched_on_from_the_pipeline_config(tmp_
         assert (det.landmark_points is not None) is on
         assert "landmark_detection" in stages.load_chunks([path])["stages"].tolist()
     stages._DETECTORS.clear()
+
+
+def test_each_chunk_gets_its_own_landmark_state_on_the_shared_detector() -> None:
+    """Chunks share one loaded RinkNet but not the camera its landmark passes carry from frame
+    to frame: a chunk that ran before (or runs beside) another must not seed its first frame."""
+    import numpy as np
+
+    stages._DETECTORS.clear()
+    try:
+        first = stages._detector("person_detection", "default", {"landmark_points": True}, 0)
+        first._lm_prev_H = np.eye(3)  # as a chunk leaves it after a fitted frame
+        first._lm_misses = 4
+        if first.landmark_points is not None:
+            first.landmark_points._prev_fit_H = np.eye(3)
+        second = stages._detector("person_detection", "default", {"landmark_points": True}, 300)
+        assert second is not first and len(stages._DETECTORS) == 1
+        assert second._lm_prev_H is None and second._lm_misses == 0
+        assert second.runner is first.runner  # the models are shared, not reloaded
+        if first.landmark_points is not None:
+            assert second.landmark_points is not first.landmark_points
+            assert second.landmark_points._prev_fit_H is None
+            assert second.landmark_points.runner is first.landmark_points.runner
+        (shared,) = stages._DETECTORS.values()
+        assert shared._lm_prev_H is None  # the views' state never reaches the shared instance
+    finally:
+        stages._DETECTORS.clear()
