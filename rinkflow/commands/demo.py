@@ -133,12 +133,12 @@ def _show(warehouse: Path) -> None:
         warehouse,
         "select game_id, player_key, team, n_impacts, max_closing_velocity_mps, "
         "distance_skated_m, top_speed_mps from player_exposure "
-        "order by n_impacts desc, max_closing_velocity_mps desc nulls last limit 10",
+        "order by n_impacts desc, max_closing_velocity_mps desc nulls last, game_id, player_key limit 10",
     ).to_pandas()
     impacts = run_query(
         warehouse,
         "select game_id, frame, t_s, source, kind, track_a, track_b, closing_velocity_mps, band "
-        "from impacts order by closing_velocity_mps desc nulls last limit 8",
+        "from impacts order by closing_velocity_mps desc nulls last, game_id, frame limit 8",
     ).to_pandas()
     sys.stdout.write("player_exposure (top 10):\n")
     sys.stdout.write(exposure.to_string(index=False, float_format=lambda v: f"{v:.2f}") + "\n\n")
