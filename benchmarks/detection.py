@@ -234,6 +234,12 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
     if has_points:
         base = LandmarkPointDecodeConfig(**load_point_manifest(pdir).get("decode", {}))
         lp = {"decode": DecodeConfig(), "landmark_points": True, "landmark_points_dir": pdir}
+        off = {"decode": DecodeConfig(), "landmark_points": False}
+
+        def refined(configs: dict[str, Any]) -> dict[str, dict[str, Any]]:
+            """The point refiner with each decode config, named after it."""
+            return {f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in configs.items()}
+
         points = {
             "geometry pass + point refiner": lp,
             "geometry pass + point refiner, union merge": {**lp, "landmark_points_config": replace(base, merge="union")},
@@ -288,9 +294,8 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
         for k, v in list(r6.items()):
             r6[k + ", candidates ≥ 0.1"] = replace(v, candidate_threshold=0.1)
         r6["candidates ≥ 0.1"] = replace(base, candidate_threshold=0.1)
-        return {"subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
-                "geometry pass + point refiner": points["geometry pass + point refiner"],
-                **{f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in r6.items()}}
+        return {"subpixel + geometry pass (previous default)": off,
+                "geometry pass + point refiner": points["geometry pass + point refiner"], **refined(r6)}
     if which == "r7":
         # round 7: weak refiner peaks kept where a camera fitted to the frame's points projects a
         # landmark of their group (LandmarkPointDecodeConfig.geometry_threshold), and variants
@@ -316,9 +321,8 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
             "geometry ≥ 0.1 within 2 px, cold start, drop > 4 px, threshold 0.2": replace(
                 g, geometry_cold_start=True, geometry_drop_px=4.0, threshold=0.2),
         }
-        return {"subpixel + geometry pass (previous default)": {"decode": DecodeConfig(), "landmark_points": False},
-                "geometry pass + point refiner": points["geometry pass + point refiner"],
-                **{f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in r7.items()}}
+        return {"subpixel + geometry pass (previous default)": off,
+                "geometry pass + point refiner": points["geometry pass + point refiner"], **refined(r7)}
     if which == "r7b":
         # round 7, second tuning round: the better r7 parts combined
         g = replace(base, geometry_threshold=0.1, geometry_px=3.0, geometry_cold_start=True)
@@ -330,8 +334,7 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
             "geometry ≥ 0.1 within 3 px, cold start, drop > 12 px": replace(g, geometry_drop_px=12.0),
             "geometry ≥ 0.1 within 3 px, cold start, fit RMS ≤ 0.5 m": replace(g, geometry_max_rmse_m=0.5),
         }
-        return {"geometry pass + point refiner": points["geometry pass + point refiner"],
-                **{f"geometry pass + point refiner, {k}": {**lp, "landmark_points_config": v} for k, v in r7b.items()}}
+        return {"geometry pass + point refiner": points["geometry pass + point refiner"], **refined(r7b)}
     if which == "final7":
         # round 7's held-out comparison: the default (refiner off), v3 as shipped in round 6, the choice
         g = replace(base, geometry_threshold=0.1, geometry_px=3.0, geometry_cold_start=True)

@@ -211,14 +211,20 @@ def match_candidates(cand: pd.DataFrame, timp: pd.DataFrame, tol: int) -> dict[s
 def observable(tracks: pd.DataFrame, timp: pd.DataFrame, window: int = 20, need: int = 6) -> list[bool]:
     """Per truth impact: every player involved has ≥ ``need`` rows in ``tracks`` over the
     ``window`` frames up to contact (a player outside the picture cannot be measured)."""
-    seen = {tid: g.to_numpy() for tid, g in tracks.groupby("track_id")["frame"]}
+    return _seen_before(tracks, "track_id", timp, window, need)
+
+
+def _seen_before(rows: pd.DataFrame, id_col: str, timp: pd.DataFrame, window: int, need: int) -> list[bool]:
+    """Per truth impact: each involved id (object_a / object_b; < 0 = none, e.g. the boards)
+    has ≥ ``need`` frames of ``rows`` (by ``id_col``) in the ``window`` frames up to contact."""
+    seen = {int(t): g.to_numpy() for t, g in rows.groupby(id_col)["frame"]}
     out = []
     for r in timp.itertuples():
         ok = True
-        for tid in (r.object_a, r.object_b):
-            if tid < 0:
+        for oid in (r.object_a, r.object_b):
+            if oid < 0:
                 continue
-            f = seen.get(int(tid), np.zeros(0, dtype=np.int64))
+            f = seen.get(int(oid), np.zeros(0, dtype=np.int64))
             ok &= int(((f >= r.frame - window) & (f <= r.frame)).sum()) >= need
         out.append(bool(ok))
     return out
@@ -232,18 +238,7 @@ def in_view(objects: pd.DataFrame, timp: pd.DataFrame, window: int = 20, need: i
     (e.g. a panning camera's opening collision, scripted before the camera turns to it) cannot
     be measured by any method from this video. :func:`observable` instead asks the tracks,
     so its denominator shrinks when the chain loses a visible player."""
-    vis = objects[objects["visibility"] >= min_visibility]
-    seen = {int(t): g.to_numpy() for t, g in vis.groupby("object_id")["frame"]}
-    out = []
-    for r in timp.itertuples():
-        ok = True
-        for oid in (r.object_a, r.object_b):
-            if oid < 0:
-                continue
-            f = seen.get(int(oid), np.zeros(0, dtype=np.int64))
-            ok &= int(((f >= r.frame - window) & (f <= r.frame)).sum()) >= need
-        out.append(bool(ok))
-    return out
+    return _seen_before(objects[objects["visibility"] >= min_visibility], "object_id", timp, window, need)
 
 
 def upstream_events(clip: str, scripted: pd.DataFrame) -> pd.DataFrame:
