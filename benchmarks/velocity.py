@@ -215,7 +215,10 @@ def pre_impact_speeds(truth: Truth, v: pd.DataFrame, pre: int = 10) -> pd.DataFr
             rows.append({"frame": int(r.frame), "object_id": int(obj),
                          "true": float(np.nanmean(t)) if np.isfinite(t).any() else np.nan,
                          "est": float(np.nanmean(e)) if np.isfinite(e).sum() >= pre // 2 else np.nan})
-    return pd.DataFrame(rows, columns=["frame", "object_id", "true", "est"])
+    # typed columns: a clip without scripted impacts gives an empty frame, which must not turn
+    # the concatenated columns into object dtype
+    return pd.DataFrame(rows, columns=["frame", "object_id", "true", "est"]).astype(
+        {"frame": np.int64, "object_id": np.int64, "true": float, "est": float})
 
 
 def miss_breakdown(m: pd.DataFrame) -> pd.DataFrame:
