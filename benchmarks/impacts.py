@@ -19,7 +19,10 @@ pipeline). ``--diagnose CSV`` says, per scripted impact, which stage lost it (:f
 oracle's true contact point as the tracks' foot point (run with ``foot_point="tracker"``
 variants): the ceiling of a contact-point detector (docs/benchmarks/impacts.md, round 6).
 
-Tune on seeds 9101–9116, report on the held-out seeds 9201–9212:
+Round 8 (issue 6, session 7) tunes on the pool of every seed looked at before (``--pool``:
+9101–9116, 9301–9306, 9401–9406 and 9501–9504, each set with its own rendered clips and chain
+cache, :data:`POOL_SETS`; ``--sets`` for others) and prints each set, the pool and a markdown
+table. Earlier rounds tuned on seeds 9101–9116 and reported on held-out seeds:
 
     .venv/bin/python benchmarks/impacts.py --seeds 9101-9116            # tuning
     .venv/bin/python benchmarks/impacts.py --seeds 9201-9212            # held-out
@@ -289,8 +292,10 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
                 n_view += sum(v for v, sc in zip(view, m["t_scripted"], strict=True) if sc)
                 found_view += sum(f for f, v, sc in zip(m["t_found"], view, m["t_scripted"], strict=True) if sc and v)
                 ratio = cand.attrs.get("impulse_ratio", {})
+                brake = cand.attrs.get("brake_ratio", {})
                 cand_rows.append(cand.assign(clip=c["clip"], hit=m["c_hit"],
-                                             impulse_ratio=[ratio.get(i, np.nan) for i in cand["impact_id"]]))
+                                             impulse_ratio=[ratio.get(i, np.nan) for i in cand["impact_id"]],
+                                             brake_ratio=[brake.get(i, np.nan) for i in cand["impact_id"]]))
                 # which scripted truth impacts each candidate finds (for threshold sweeps)
                 tk = [(_key(r.object_a, r.object_b), int(r.frame)) for r in timp.itertuples()]
                 finds = [[j for j, (t, tf) in enumerate(tk) if timp["scripted"].iloc[j] and t == _key(r.track_a, r.track_b)
@@ -300,23 +305,77 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
         out: dict[str, Any] = {"seconds": time.perf_counter() - t0}
         if len(cr):
             cr["err"] = cr["est"] - cr["true"]
-            for kind, g in [("all", cr), *cr.groupby("kind")]:
-                e = g["err"].abs()
-                out[f"closing_{kind}"] = {"n": len(g), "mae": float(e.mean()), "median": float(e.median()),
-                                          "p90": float(e.quantile(0.9)), "bias": float(g["err"].mean()),
-                                          "within_0.3": float((e <= 0.3).mean()),
-                                          "ci95_cover": float((e <= g["ci95"]).mean())}
+            out.update(_closing_stats(cr))
         if cands:
-            out["candidates"] = {"recall": found / max(n_scr, 1), "found": found, "n_scripted": n_scr,
-                                 "recall_observable": found_obs / max(n_obs, 1), "found_observable": found_obs,
-                                 "n_observable": n_obs,
-                                 "recall_in_view": found_view / max(n_view, 1), "found_in_view": found_view,
-                                 "n_in_view": n_view,
-                                 "precision": tp / max(nc, 1), "tp": tp, "n_cand": nc}
+            out["candidates"] = _candidate_stats(found, n_scr, found_obs, n_obs, found_view, n_view, tp, nc)
         out["closing_rows"] = cr
         out["cand_rows"] = pd.concat(cand_rows, ignore_index=True) if cand_rows else pd.DataFrame()
         res[name] = out
     return res
+
+
+def _closing_stats(cr: pd.DataFrame) -> dict[str, Any]:
+    """``closing_<kind>`` summaries (n, MAE, median, p90, bias, within 0.3, CI95 coverage) of
+    closing rows with ``err`` / ``ci95`` columns, per kind and over all."""
+    out: dict[str, Any] = {}
+    for kind, g in [("all", cr), *cr.groupby("kind")]:
+        e = g["err"].abs()
+        out[f"closing_{kind}"] = {"n": len(g), "mae": float(e.mean()), "median": float(e.median()),
+                                  "p90": float(e.quantile(0.9)), "bias": float(g["err"].mean()),
+                                  "within_0.3": float((e <= 0.3).mean()),
+                                  "ci95_cover": float((e <= g["ci95"]).mean())}
+    return out
+
+
+def _candidate_stats(found: int, n_scr: int, found_obs: int, n_obs: int, found_view: int, n_view: int, tp: int,
+                     nc: int) -> dict[str, Any]:
+    return {"recall": found / max(n_scr, 1), "found": found, "n_scripted": n_scr,
+            "recall_observable": found_obs / max(n_obs, 1), "found_observable": found_obs, "n_observable": n_obs,
+            "recall_in_view": found_view / max(n_view, 1), "found_in_view": found_view, "n_in_view": n_view,
+            "precision": tp / max(nc, 1), "tp": tp, "n_cand": nc}
+
+
+def pool_results(per_set: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Pool :func:`evaluate` results of several clip sets (same variants): closing rows are
+    concatenated and summarised again, candidate counts summed (issue 6 round 8: tune on every
+    seed already looked at, ~76 clips, so that a handful of outliers decide less)."""
+    first = next(iter(per_set.values()))
+    pooled: dict[str, Any] = {}
+    for name in first:
+        outs = [r[name] for r in per_set.values()]
+        out: dict[str, Any] = {"seconds": float(sum(o["seconds"] for o in outs))}
+        crs = [o["closing_rows"] for o in outs if len(o["closing_rows"])]
+        cr = pd.concat(crs, ignore_index=True) if crs else pd.DataFrame()
+        if len(cr):
+            out.update(_closing_stats(cr))
+        cs = [o["candidates"] for o in outs if "candidates" in o]
+        if cs:
+            out["candidates"] = _candidate_stats(*(sum(c[k] for c in cs) for k in (
+                "found", "n_scripted", "found_observable", "n_observable", "found_in_view", "n_in_view", "tp",
+                "n_cand")))
+        out["closing_rows"] = cr
+        crows = [o["cand_rows"] for o in outs if len(o["cand_rows"])]
+        out["cand_rows"] = pd.concat(crows, ignore_index=True) if crows else pd.DataFrame()
+        pooled[name] = out
+    return pooled
+
+
+#: issue 6 round 8: the pool of every seed looked at before (label, seeds, rendered clips, chain cache)
+POOL_SETS = ("9101-9116@data/bench/impacts/video@data/bench/velocity/chain_r6;"
+             "9301-9306@data/bench/impacts/video@data/bench/velocity/chain_r6;"
+             "9401-9406@data/bench/impacts/video@data/bench/velocity/chain_r6;"
+             "9501-9504@data/bench/impacts_r7/video@data/bench/impacts_r7/chain")
+
+
+def parse_sets(text: str) -> list[tuple[str, list[int], Path, str]]:
+    """``SEEDS@CACHE@CHAIN;…`` → (label = SEEDS, seeds, rendered-clip folder, chain cache) per set."""
+    out = []
+    for part in text.split(";"):
+        if not part.strip():
+            continue
+        seeds, cache, chain = part.strip().split("@")
+        out.append((seeds, parse_seeds(seeds), ROOT / cache if not Path(cache).is_absolute() else Path(cache), chain))
+    return out
 
 
 def diagnose(clips: list[dict[str, Any]], kw: dict[str, Any], cache: Path, tol: int = 6, window: int = 20,
@@ -553,9 +612,34 @@ def print_results(res: dict[str, Any]) -> None:
         print(" | ".join(parts), flush=True)
 
 
+def table_rows(name: str, label: str, out: dict[str, Any]) -> str:
+    """One markdown table row of a variant on a clip set: p–p and boards closing MAE (n;
+    median / p90), CI95 coverage, recall (in view; observable), precision."""
+    cells = [name, label]
+    cover = []
+    for kind in ("player-player", "player-boards"):
+        r = out.get(f"closing_{kind}")
+        cells.append(f"{r['mae']:.3f} ({r['n']}; {r['median']:.2f} / {r['p90']:.2f})" if r else "—")
+        cover.append(f"{r['ci95_cover']:.0%}" if r else "—")
+    cells.append(" / ".join(cover))
+    c = out.get("candidates")
+    if c:
+        cells += [f"{c['recall']:.2f} ({c['found']}/{c['n_scripted']}; {c['recall_in_view']:.2f} = "
+                  f"{c['found_in_view']}/{c['n_in_view']}; {c['recall_observable']:.2f})",
+                  f"{c['precision']:.2f} ({c['tp']}/{c['n_cand']})"]
+    else:
+        cells += ["", ""]
+    return "| " + " | ".join(cells) + " |"
+
+
 #: issue 6 round 7 (session 6): boards fits trimmed at drifting end rows, candidates carried
 #: up to 20 frames to the contact, the impact parameter averaged over 50 frames
 R7: dict[str, Any] = {"H": "H", "boards_trim_sigma": 4.0, "refine_max_frames": 20, "impact_parameter_frames": 50}
+#: issue 6 round 8 (session 7), chosen on the pool of 64 clips (--pool): merge candidates, the
+#: pre-contact brake gate, the impulse direction fused only when physically possible, the
+#: median impact parameter, the closing interval widened by the two directions' disagreement
+R8: dict[str, Any] = {"H": "H", "merge_candidates": True, "merge_reach_frames": 10, "max_brake_ratio": 1.0,
+                      "impulse_max_ratio": 2.0, "impact_parameter_stat": "median", "spread_ci": True}
 #: the defaults before issue 6's second round (explicitly, so the comparison survives new defaults)
 PREVIOUS = {"H": "H", "candidate_source": "velocities", "min_impulse_ratio": 0.0, "max_miss_distance_m": None,
             "closing_method": "impact_parameter", "model_sd_mps": 0.0, "pre_loss": "linear"}
@@ -684,6 +768,41 @@ VARIANTS: dict[str, dict[str, Any]] = {
                                                     "impact_parameter_frames": 50},
     "r7b: median impact parameter over 10 frames": {"H": "H", "impact_parameter_stat": "median",
                                                     "impact_parameter_frames": 10},
+    # round 8 (session 7): tuned on the pool of every seed looked at before (--pool)
+    "r8 old defaults (round 7)": {"H": "H", "merge_candidates": False, "stop_candidates": False,
+                                  "pre_inlier_m": None, "spike_m": None, "jump_m": None,
+                                  "impact_parameter_stat": "mean", "impact_parameter_frames": None,
+                                  "refine_max_frames": 10, "boards_trim_sigma": None},
+    "r8 new (merge + brake 1.0 + impulse gate 2 + median + spread CI)": {**R8},
+    "r8 new with brake 0.8": {**R8, "max_brake_ratio": 0.8},
+    "r8 new with brake 1.2": {**R8, "max_brake_ratio": 1.2},
+    "r8 new without brake gate": {**R8, "max_brake_ratio": None},
+    "r8: merge candidates": {"H": "H", "merge_candidates": True},
+    "r8: merge candidates reach 5": {"H": "H", "merge_candidates": True, "merge_reach_frames": 5},
+    "r8: merge candidates reach 15": {"H": "H", "merge_candidates": True, "merge_reach_frames": 15},
+    "r8: stop candidates": {"H": "H", "stop_candidates": True},
+    "r8: inliers 0.3 m": {"H": "H", "pre_inlier_m": 0.3},
+    "r8: inliers 0.5 m": {"H": "H", "pre_inlier_m": 0.5},
+    "r8: inliers 0.8 m": {"H": "H", "pre_inlier_m": 0.8},
+    "r8: spikes 1 m": {"H": "H", "spike_m": 1.0},
+    "r8: median impact parameter": {"H": "H", "impact_parameter_stat": "median"},
+    "r8: impulse gate 2": {"H": "H", "impulse_max_ratio": 2.0},
+    "r8: impulse gate 1.5": {"H": "H", "impulse_max_ratio": 1.5},
+    "r8: impulse gate 2 + spikes 1 m": {"H": "H", "impulse_max_ratio": 2.0, "spike_m": 1.0},
+    "r8: impulse gate 2 + median": {"H": "H", "impulse_max_ratio": 2.0, "impact_parameter_stat": "median"},
+    "r8: impulse gate 2 + inliers 0.5 m": {"H": "H", "impulse_max_ratio": 2.0, "pre_inlier_m": 0.5},
+    "r8: impulse gate 2 + spikes 1 m + median": {"H": "H", "impulse_max_ratio": 2.0, "spike_m": 1.0,
+                                                 "impact_parameter_stat": "median"},
+    "r8: impulse gate 3 + median": {"H": "H", "impulse_max_ratio": 3.0, "impact_parameter_stat": "median"},
+    "r8: impulse gate 2 + median + inliers 0.5 m": {"H": "H", "impulse_max_ratio": 2.0,
+                                                    "impact_parameter_stat": "median", "pre_inlier_m": 0.5},
+    "r8: spread CI": {"H": "H", "spread_ci": True},
+    "r8: impulse gate 2 + median + spread CI": {"H": "H", "impulse_max_ratio": 2.0, "impact_parameter_stat": "median",
+                                                "spread_ci": True},
+    "r8: merge + brake 1.0": {"H": "H", "merge_candidates": True, "max_brake_ratio": 1.0},
+    "r8: merge + brake 1.5": {"H": "H", "merge_candidates": True, "max_brake_ratio": 1.5},
+    "r8: merge + brake 2.0": {"H": "H", "merge_candidates": True, "max_brake_ratio": 2.0},
+    "r8: brake 1.0": {"H": "H", "max_brake_ratio": 1.0},
 }
 
 
@@ -712,24 +831,62 @@ def main(argv: list[str] | None = None) -> int:
                          "to this CSV, for the first variant")
     ap.add_argument("--rows", type=Path, default=None,
                     help="write each variant's closing rows and candidate rows as CSV into this folder")
+    ap.add_argument("--pool", action="store_true",
+                    help="run the round-8 tuning pool (POOL_SETS: every seed looked at before, each set with its "
+                         "own rendered clips and chain cache) instead of --seeds / --cache; prints each set and the pool")
+    ap.add_argument("--sets", default=None,
+                    help="SEEDS@CACHE@CHAIN;… clip sets (as --pool, other sets): SEEDS as --seeds, CACHE the rendered "
+                         "clips, CHAIN the RINKFLOW_CHAIN_CACHE of that set")
     args = ap.parse_args(argv)
     t0 = time.time()
-    clips = [prepare(s, cam, args.cache, args.prep, source=args.source, video=args.video, cache_tag=args.cache_tag)
-             for s in args.seeds for cam in args.cameras]
-    print(f"{len(clips)} clips prepared in {time.time() - t0:.0f} s", flush=True)
+    import os
+
+    spec = args.sets if args.sets is not None else (POOL_SETS if args.pool else None)
+    sets = parse_sets(spec) if spec is not None else [("", args.seeds, args.cache, os.environ.get(
+        "RINKFLOW_CHAIN_CACHE", ""))]
+    clip_sets: dict[str, tuple[list[dict[str, Any]], Path, str]] = {}
+    for label, seeds, cache, chain in sets:
+        if chain:
+            os.environ["RINKFLOW_CHAIN_CACHE"] = chain
+        clip_sets[label] = ([prepare(s, cam, cache, args.prep, source=args.source, video=args.video,
+                                     cache_tag=args.cache_tag) for s in seeds for cam in args.cameras], cache, chain)
+    print(f"{sum(len(c) for c, _, _ in clip_sets.values())} clips prepared in {time.time() - t0:.0f} s", flush=True)
     variants = VARIANTS if args.variants is None else {k: VARIANTS[k] for k in args.variants}
     if args.diagnose:
-        diag = diagnose(clips, next(iter(variants.values())), args.cache, tol=args.tol)
+        parts = []
+        for clips, cache, chain in clip_sets.values():
+            if chain:
+                os.environ["RINKFLOW_CHAIN_CACHE"] = chain
+            parts.append(diagnose(clips, next(iter(variants.values())), cache, tol=args.tol))
+        diag = pd.concat(parts, ignore_index=True)
         args.diagnose.parent.mkdir(parents=True, exist_ok=True)
         diag.to_csv(args.diagnose, index=False)
         print(f"diagnosis: {len(diag)} scripted impacts, {int(diag['found'].sum())} found -> {args.diagnose}")
     if args.outliers:
-        out = closing_outliers(clips, next(iter(variants.values())))
+        out = pd.concat([closing_outliers(clips, next(iter(variants.values()))) for clips, _, _ in clip_sets.values()],
+                        ignore_index=True)
+        out = out.reindex(out["err"].abs().sort_values(ascending=False).index) if len(out) else out
         args.outliers.parent.mkdir(parents=True, exist_ok=True)
         out.to_csv(args.outliers, index=False)
         print(f"closing outliers: {len(out)} scripted impacts -> {args.outliers}")
-    res = evaluate(clips, variants, tol=args.tol, closing=not args.no_closing, cands=not args.no_candidates)
+    per_set = {label: evaluate(clips, variants, tol=args.tol, closing=not args.no_closing,
+                               cands=not args.no_candidates) for label, (clips, _, _) in clip_sets.items()}
+    if len(per_set) > 1:
+        for label, r in per_set.items():
+            print(f"== set {label}", flush=True)
+            print_results(r)
+        print("== pool", flush=True)
+        res = pool_results(per_set)
+    else:
+        res = next(iter(per_set.values()))
     print_results(res)
+    print("| variant | set | p–p MAE (n; median / p90) | boards MAE (n; median / p90) | CI95 cover p–p / boards "
+          "| recall (found; in view; observable) | precision |")
+    for name in res:
+        for label, r in per_set.items():
+            print(table_rows(name, label or "all", r[name]))
+        if len(per_set) > 1:
+            print(table_rows(name, "**pool**", res[name]))
     if args.sweep:
         curves = {}
         for name, out in res.items():
@@ -746,8 +903,11 @@ def main(argv: list[str] | None = None) -> int:
                 if len(out[kind]):
                     out[kind].assign(variant=name).to_csv(args.rows / f"v{i}_{kind}.csv", index=False)
     if args.json:
-        args.json.write_text(json.dumps(
-            {k: {kk: vv for kk, vv in v.items() if not kk.endswith("_rows")} for k, v in res.items()}, indent=1))
+        def strip(r: dict[str, Any]) -> dict[str, Any]:
+            return {k: {kk: vv for kk, vv in v.items() if not kk.endswith("_rows")} for k, v in r.items()}
+
+        blob = strip(res) if len(per_set) == 1 else {"pool": strip(res), **{k: strip(v) for k, v in per_set.items()}}
+        args.json.write_text(json.dumps(blob, indent=1))
     return 0
 
 

@@ -186,6 +186,47 @@ class ImpactConfig:
     per frame inside a pre-impact window (no skater moves 30 m/s: an identity switch or a
     mis-projected foot) cuts the window there, keeping the rows after the last step when
     they are enough for the fit (``jump_m`` of :func:`pre_impact_velocity`).
+    ``spike_m`` (None, default, disables): only the one-frame glitch removal of ``jump_m``
+    (a position more than this many metres per frame from both measured neighbours, which
+    agree, is dropped everywhere), without cutting pre-impact windows at steps.
+    ``pre_inlier_m`` (None, default, disables): the pre-impact line is fitted to the largest
+    set of window rows consistent with one straight path (MSAC over every pair of rows,
+    inliers within this many metres of the line, refined once on the inliers; see
+    ``inlier_m`` of :func:`pre_impact_velocity`): a run of wrong rows inside the window (an
+    identity step onto another skater, a mis-projected foot) is left out instead of bending
+    the slope; the closing model's impact parameter then uses only the frames both players'
+    fits kept (issue 6 round 8).
+    ``merge_candidates`` (True, default since issue 6 round 8: on the 64-clip tuning pool
+    from pixels recall 0.59 → 0.65 at equal precision, 10 contacts found that no other rule
+    sees; False disables): also propose a player–player contact where a
+    track stops (ends, or its next measured row is more than ``merge_gap_frames`` + 1 frames
+    later) while an opponent, still measured after the stop, closes on it fast enough to
+    touch (centres within ``contact_distance_m``, both carried forward at their smoothed
+    velocities) within ``merge_reach_frames`` frames: in a single camera two bodies at
+    contact become one box, the hidden player's track ends inside the other's box and the
+    pair rule has no rows of it at the contact; the pre-impact window ends at the last frame
+    both were seen (:func:`merge_contact_candidates`, issue 6 round 8).
+    ``impulse_max_ratio`` (None, default, disables): the impulse direction is fused into the
+    closing (``closing_method='impulse'``) only when the change of the relative velocity
+    across the contact is at most this many times the relative speed before it, or when the
+    impact parameter itself says the approach misses (closing 0: then neither estimate is
+    sound and the fused one was the better on the tuning pool) — no collision changes the
+    relative velocity by more than (1 + e) ≤ 2 times; a larger change comes from wrong rows
+    in the post-contact window (a track that jumped to another skater), and its direction
+    would override a sound impact-parameter estimate (issue 6 round 8).
+    ``spread_ci`` (False, default): with ``closing_method='impulse'``, the squared
+    difference between the fused closing and the impact-parameter closing alone is added to
+    the closing variance — where the two directions disagree (wrong rows on one side of the
+    contact, a grazing approach) the interval says so instead of staying at its white-noise
+    width (issue 6 round 8).
+    ``max_brake_ratio`` (1.0, default since issue 6 round 8: with the merge candidates, pool
+    precision 0.60 → 0.65 for 2 of 99 found, fresh seeds 9601–9606 0.51 → 0.55 at equal
+    recall; None disables): player–player candidates whose relative
+    velocity already changed before contact by more than this many times their closing
+    velocity (:func:`brake_ratio`: the last 10 frames of the approach against the 10 before)
+    are dropped — a hit changes the relative velocity within a few frames at contact, two
+    players steering round each other brake over many frames before their closest approach
+    (the ratios are in ``impacts_df.attrs['brake_ratio']`` either way).
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -239,9 +280,20 @@ class ImpactConfig:
     impact_parameter_frames: int | None = None
     impact_parameter_stat: str = "mean"
     jump_m: float | None = None
+    spike_m: float | None = None
+    pre_inlier_m: float | None = None
+    merge_candidates: bool = True
+    merge_reach_frames: int = 10
+    max_brake_ratio: float | None = 1.0
+    impulse_max_ratio: float | None = None
+    spread_ci: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("boards_trim_sigma", "pairs_trim_sigma", "jump_m"):
+        if not isinstance(self.merge_reach_frames, int) or isinstance(self.merge_reach_frames, bool) \
+                or self.merge_reach_frames < 0:
+            raise VelocityArgumentError("merge_reach_frames", self.merge_reach_frames, "an integer ≥ 0")
+        for name in ("boards_trim_sigma", "pairs_trim_sigma", "jump_m", "spike_m", "pre_inlier_m", "max_brake_ratio",
+                     "impulse_max_ratio"):
             val = getattr(self, name)
             if val is not None and not (math.isfinite(val) and val > 0):
                 raise VelocityArgumentError(name, val, "None or a finite number > 0")
@@ -355,12 +407,16 @@ class PreImpact:
         v_mps: (2,) velocity.
         v_cov: (2, 2) velocity covariance.
         n_frames: positions used.
+        frames_used: (n_frames,) the frames of those positions (``fit`` only; else None).
+        n_rejected: window positions left out as off the path (``inlier_m``).
     """
 
     xy_m: FloatArray
     v_mps: FloatArray
     v_cov: FloatArray
     n_frames: int
+    frames_used: npt.NDArray[np.int64] | None = None
+    n_rejected: int = 0
 
 
 def pre_impact_velocity(
@@ -377,6 +433,7 @@ def pre_impact_velocity(
     loss: str = "linear",
     trim_end_sigma: float | None = None,
     jump_m: float | None = None,
+    inlier_m: float | None = None,
 ) -> PreImpact:
     """Velocity over ``[contact − window, contact]`` from one track's positions (T,), (T, 2).
 
@@ -400,7 +457,12 @@ def pre_impact_velocity(
     only; None disables): where consecutive positions of the window lie more than this many
     metres per frame apart, only the positions after the last such step are fitted (when at
     least the minimum number are left): the track changed players, or one of the two rows is
-    off.
+    off. ``inlier_m`` (``fit`` only; None disables): before the fit, the window's rows are cut
+    to the largest consistent set (:func:`_path_inliers`: the line through each pair of rows,
+    scored by the truncated squared distance of every row, MSAC; the best line is refitted
+    on its inliers once and the rows within ``inlier_m`` of the refit kept) when at least the
+    minimum number are left — a run of rows from another skater or a glitch no longer bends
+    the slope.
     Raises :class:`VelocityError` naming the track and frames.
     """
     if loss not in ("linear", "soft_l1", "huber", "cauchy"):
@@ -457,13 +519,44 @@ def pre_impact_velocity(
             f"{label}pre-impact fit over frames {contact_frame - reach}–{contact_frame} "
             f"needs ≥ {need} finite positions, found {len(fs)}"
         )
+    rejected = 0
+    if inlier_m is not None and len(fs) > need:
+        keep = _path_inliers(fs, ps, inlier_m)
+        if need <= int(keep.sum()) < len(fs):
+            rejected = len(fs) - int(keep.sum())
+            fs, ps = fs[keep], ps[keep]
     A, coef = _line_fit(fs, ps, contact_frame, fps, order, need, var, loss)
     if trim_end_sigma is not None:
         while len(fs) > need and float(np.hypot(*(A[-1] @ coef - ps[-1]))) > trim_end_sigma * math.sqrt(var):
             fs, ps = fs[:-1], ps[:-1]
             A, coef = _line_fit(fs, ps, contact_frame, fps, order, need, var, loss)
     var_b = var * float(np.linalg.inv(A.T @ A)[1, 1])
-    return PreImpact(coef[0], coef[1], var_b * np.eye(2), len(fs))
+    return PreImpact(coef[0], coef[1], var_b * np.eye(2), len(fs), fs.copy(), rejected)
+
+
+def _path_inliers(fs: npt.NDArray[np.int64], ps: FloatArray, thr_m: float) -> npt.NDArray[np.bool_]:
+    """(n,) rows of one window consistent with one straight, constant-speed path: every pair of
+    rows defines a line in time; the one with the least truncated squared distance of all rows
+    (MSAC, threshold ``thr_m``; ties → the later pair) is refitted by least squares on its
+    inliers, and the rows within ``thr_m`` of the refit are returned (all rows when fewer
+    than 3)."""
+    n = len(fs)
+    if n < 3:
+        return np.ones(n, dtype=bool)
+    t = fs.astype(float)
+    i, j = np.triu_indices(n, k=1)
+    v = (ps[j] - ps[i]) / (t[j] - t[i])[:, None]  # (P, 2) per frame
+    pred = ps[i][:, None, :] + v[:, None, :] * (t[None, :, None] - t[i][:, None, None])  # (P, n, 2)
+    r2 = ((pred - ps[None]) ** 2).sum(axis=2)
+    cost = np.minimum(r2, thr_m**2).sum(axis=1)
+    best = int(np.flatnonzero(cost <= cost.min() + 1e-12)[-1])
+    inl = r2[best] <= thr_m**2
+    if inl.sum() >= 2:
+        A = np.stack([np.ones(int(inl.sum())), t[inl]], axis=1)
+        coef, *_ = np.linalg.lstsq(A, ps[inl], rcond=None)
+        fit = np.stack([np.ones(n), t], axis=1) @ coef
+        inl = ((fit - ps) ** 2).sum(axis=1) <= thr_m**2
+    return np.asarray(inl, dtype=bool)
 
 
 def _line_fit(fs: npt.NDArray[np.int64], ps: FloatArray, contact_frame: int, fps: float, order: int, need: int,
@@ -665,6 +758,72 @@ def disappearance_candidates(
     return sorted(set(out), key=lambda r: (r[0], str(r[2]), str(r[3])))
 
 
+def merge_contact_candidates(
+    velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, fps: float = 30.0,
+) -> list[tuple[int, int, Any, Any]]:
+    """(contact frame, first frame, track_a, track_b) where track a (or b) vanishes into an
+    opponent's box: the track stops — it ends, or its next measured row (``interpolated``
+    rows do not count) is more than ``merge_gap_frames`` + 1 frames later — at frame ``s``
+    while an opponent measured at ``s`` and again within ``merge_gap_frames`` + 1 frames
+    after it (it goes on: the merged box is now its) closes on it at ≥ ``min_closing_mps``
+    and, both carried forward at their smoothed velocities, comes within
+    ``contact_distance_m`` within ``merge_reach_frames`` frames. The first frame (end of the
+    pre-impact window) is ``s``, the last frame both were seen; the contact frame is ``s`` plus
+    the frames until the centres are ``contact_radius_m`` apart (else to the closest approach). Stops in the table's last ``merge_gap_frames`` + 1
+    frames (the clip ends) are not candidates. Unlike :func:`disappearance_candidates` no box
+    overlap is asked for and the stop may come before the bodies are within the distance
+    rule's reach (the hidden player's box is lost while the two are still closing)."""
+    v = velocities.merge(meta[["track_id", "team", "role"]], on="track_id", how="left")
+    v = v[v["role"].isin(cfg.roles) & np.isfinite(v["vx_mps"]) & np.isfinite(v["x_m"])]
+    if len(v) == 0:
+        return []
+    if "interpolated" in v.columns:
+        v = v[~v["interpolated"].fillna(False).astype(bool)]
+    v = v.sort_values(["track_id", "frame"]).reset_index(drop=True)
+    if len(v) == 0:
+        return []
+    last_frame = int(v["frame"].max())
+    gap = cfg.merge_gap_frames + 1
+    fr = v["frame"].to_numpy(dtype=np.int64)
+    tid = v["track_id"].to_numpy()
+    same_next = np.r_[tid[1:] == tid[:-1], False]
+    nxt = np.r_[fr[1:], np.iinfo(np.int64).max]
+    stop = (~same_next | (nxt - fr > gap)) & (fr < last_frame - gap)
+    stops = v[stop]
+    if len(stops) == 0:
+        return []
+    pairs = stops.merge(v, on="frame", suffixes=("_a", "_b"))
+    pairs = pairs[pairs["track_id_a"] != pairs["track_id_b"]]
+    if cfg.opposing_only:
+        pairs = pairs[(pairs["team_a"] != pairs["team_b"]) & pairs["team_a"].isin(["light", "dark"])
+                      & pairs["team_b"].isin(["light", "dark"])]
+    if len(pairs) == 0:
+        return []
+    # the opponent goes on after the stop (else both were lost, e.g. the camera turned away)
+    seen = {t: g.to_numpy(dtype=np.int64) for t, g in v.groupby("track_id")["frame"]}
+    goes_on = np.array([bool(((seen[b] > f) & (seen[b] <= f + gap)).any())
+                        for b, f in zip(pairs["track_id_b"], pairs["frame"], strict=True)], dtype=bool)
+    pairs = pairs[goes_on]
+    if len(pairs) == 0:
+        return []
+    _, closing = _pair_geometry(pairs)
+    d0 = np.stack([pairs["x_m_b"].to_numpy(float) - pairs["x_m_a"].to_numpy(float),
+                   pairs["y_m_b"].to_numpy(float) - pairs["y_m_a"].to_numpy(float)], axis=1)
+    dv = np.stack([pairs["vx_mps_b"].to_numpy(float) - pairs["vx_mps_a"].to_numpy(float),
+                   pairs["vy_mps_b"].to_numpy(float) - pairs["vy_mps_a"].to_numpy(float)], axis=1)
+    ts = np.arange(cfg.merge_reach_frames + 1) / fps
+    dist = np.hypot(d0[:, None, 0] + ts[None] * dv[:, None, 0], d0[:, None, 1] + ts[None] * dv[:, None, 1])
+    touch = dist <= cfg.contact_radius_m
+    k = np.where(touch.any(axis=1), np.argmax(touch, axis=1), np.argmin(dist, axis=1))
+    keep = (np.nan_to_num(closing, nan=-1.0) >= cfg.min_closing_mps) & (dist.min(axis=1) <= cfg.contact_distance_m)
+    out: list[tuple[int, int, Any, Any]] = []
+    for r, kk in zip(pairs[keep].itertuples(index=False), k[keep], strict=True):
+        f = int(r.frame)
+        a, b = r.track_id_a, r.track_id_b
+        out.append((f + int(kk), f, *((a, b) if a < b else (b, a))))
+    return sorted(set(out), key=lambda r: (r[0], str(r[2]), str(r[3])))
+
+
 def boards_contact_candidates(
     velocities: pd.DataFrame, meta: pd.DataFrame, rink: RinkTemplate, cfg: ImpactConfig, fps: float = 30.0,
 ) -> list[tuple[int, int, Any]]:
@@ -795,6 +954,28 @@ def impulse_ratio(
     delta = (a1 - b1) - (a0 - b0)
     c = closing_mps if math.isfinite(closing_mps) else 0.0
     return float(np.hypot(*delta)) / max(c, 0.3)
+
+
+def brake_ratio(
+    track_a: tuple[npt.NDArray[np.int64], FloatArray], track_b: tuple[npt.NDArray[np.int64], FloatArray],
+    pre_end: int, fps: float, half_frames: int = 10, closing_mps: float = math.nan,
+) -> float:
+    """Change of the pair's relative velocity *before* a contact, per m/s of closing velocity:
+    ``|Δ(v_a − v_b)|`` between least-squares lines over frames ``[pre_end − 2h, pre_end − h − 1]``
+    and ``[pre_end − h, pre_end]`` (h = ``half_frames``), divided by the closing velocity
+    (floored at 0.3 m/s). A hit approaches at constant relative velocity (≈ 0 up to noise);
+    two players steering round each other brake and turn over the frames before their
+    closest approach. NaN when a window has fewer than 4 positions of either player."""
+    fits = [
+        _line_slope(fr, xy, lo, hi, fps, 4)
+        for fr, xy in (track_a, track_b)
+        for lo, hi in ((pre_end - 2 * half_frames, pre_end - half_frames - 1), (pre_end - half_frames, pre_end))
+    ]
+    if any(f is None for f in fits):
+        return math.nan
+    a0, a1, b0, b1 = (np.asarray(f) for f in fits)
+    c = closing_mps if math.isfinite(closing_mps) else 0.0
+    return float(np.hypot(*((a1 - b1) - (a0 - b0)))) / max(c, 0.3)
 
 
 def _candidate_table(tracks: pd.DataFrame, xy_m: FloatArray, fps: float, window_frames: int) -> pd.DataFrame:
@@ -1116,10 +1297,11 @@ def find_impacts(
             xy_fit = np.where(use[:, None], xy_tr, xy_fit)
             xy_head = np.where(use[:, None], xy_tr, base)
     xy_cand = xy_head
-    if cfg.jump_m is not None:
+    spike = cfg.jump_m if cfg.spike_m is None else cfg.spike_m
+    if spike is not None:
         fr_all = tr["frame"].to_numpy(dtype=np.int64)
         tid_all = tr["track_id"].to_numpy()
-        glitch = _spikes(fr_all, tid_all, xy_fit, cfg.jump_m) | _spikes(fr_all, tid_all, xy_head, cfg.jump_m)
+        glitch = _spikes(fr_all, tid_all, xy_fit, spike) | _spikes(fr_all, tid_all, xy_head, spike)
         if glitch.any():
             xy_fit, xy_head = xy_fit.copy(), xy_head.copy()
             xy_fit[glitch] = np.nan
@@ -1181,6 +1363,8 @@ def find_impacts(
             found = player_contact_candidates(cand_vel, meta, cfg, boxes=tracks, fps=fps)
             if cfg.stop_candidates:
                 found += disappearance_candidates(cand_vel, meta, cfg, boxes=tracks)
+            if cfg.merge_candidates:
+                found += merge_contact_candidates(cand_vel, meta, cfg, fps)
             for closest, first, a, b in found:
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": b, "kind": "player-player",
                               "source": "candidate", "refine": True, "closest": closest})
@@ -1194,6 +1378,7 @@ def find_impacts(
     dropped: list[str] = list(ev.attrs.get("unmatched", [])) if upstream_events is not None else []
     W = cfg.pre_window_frames
     ratios: dict[str, float] = {}
+    brakes: dict[str, float] = {}
     for s in specs:
         f = s["frame"]
         f_end = s.get("pre_end", f)
@@ -1207,7 +1392,7 @@ def find_impacts(
                 trim = cfg.boards_trim_sigma if s["kind"] == "player-boards" else cfg.pairs_trim_sigma
                 pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid,
                                                 order=cfg.pre_order, loss=cfg.pre_loss, trim_end_sigma=trim,
-                                                jump_m=cfg.jump_m)
+                                                jump_m=cfg.jump_m, inlier_m=cfg.pre_inlier_m)
         except VelocityError as exc:
             if s["source"] == "candidate":
                 continue  # a contact seen without a usable approach is not measured
@@ -1221,7 +1406,7 @@ def find_impacts(
             # forward to the touch (centres contact_radius_m apart / boards_contact_m away)
             dt = _time_to_contact(pre, s["b"] is not None, rink, cfg, fps)
             f = f_end + round(dt * fps)
-            pre = {k: PreImpact(p.xy_m + p.v_mps * dt, p.v_mps, p.v_cov, p.n_frames) for k, p in pre.items()}
+            pre = {k: replace(p, xy_m=p.xy_m + p.v_mps * dt) for k, p in pre.items()}
             if "closest" in s and (cfg.contact_frame in ("closest", "later")
                                    or (cfg.contact_frame == "later_pairs" and s["b"] is not None)):
                 f = int(s["closest"]) if cfg.contact_frame == "closest" else max(f, int(s["closest"]))
@@ -1241,15 +1426,25 @@ def find_impacts(
             rel = float(np.hypot(*dv))
             if cfg.closing_method in ("impact_parameter", "impulse"):
                 ta, tb = per_track[s["a"]], per_track[s["b"]]
+                ia, ib = ta[:2], tb[:2]
+                if cfg.pre_inlier_m is not None and pa.frames_used is not None and pb.frames_used is not None:
+                    # the impact parameter over the frames both fits kept (wrong rows left out)
+                    ka, kb = np.isin(ta[0], pa.frames_used), np.isin(tb[0], pb.frames_used)
+                    ia, ib = (ta[0][ka], ta[1][ka]), (tb[0][kb], tb[1][kb])
                 closing, var_c = _closing_by_impact_parameter(
-                    ta[0], ta[1], tb[0], tb[1], f_end, W, dv, pa.v_cov + pb.v_cov,
+                    ia[0], ia[1], ib[0], ib[1], f_end, W, dv, pa.v_cov + pb.v_cov,
                     cfg.contact_radius_m, cfg.bias_m, sigma[s["a"]], sigma[s["b"]], cfg.impact_parameter_frames,
                     cfg.impact_parameter_stat,
                 )
                 if cfg.closing_method == "impulse":
                     delta = relative_velocity_change(ta[:2], tb[:2], f_end, f, fps, W, cfg.post_window_frames)
-                    if delta is not None:
+                    implausible = (cfg.impulse_max_ratio is not None and closing > 1e-9
+                                   and float(np.hypot(*delta)) > cfg.impulse_max_ratio * rel) if delta is not None else True
+                    if delta is not None and not implausible:
+                        closing_ip = closing
                         closing = _fuse_impulse_direction(dv, closing, delta, cfg.impulse_noise_mps)
+                        if cfg.spread_ci:
+                            var_c += (closing - closing_ip) ** 2
             else:
                 n = d / max(dist, 1e-9)
                 closing = float(dv @ n)
@@ -1279,6 +1474,9 @@ def find_impacts(
                 continue  # no velocity change at the contact: a near pass, not a hit
             if s["source"] == "candidate" and cfg.max_miss_distance_m is not None and dist > cfg.max_miss_distance_m:
                 continue  # the approach carried forward never brings the centres this close
+            brake = brake_ratio(per_track[s["a"]][:2], per_track[s["b"]][:2], f_end, fps, closing_mps=closing)
+            if s["source"] == "candidate" and cfg.max_brake_ratio is not None and brake > cfg.max_brake_ratio:
+                continue  # the pair braked / turned over the approach: steering round, not a hit
         var_c += len(sides) * cfg.model_sd_mps**2  # per player: lag and foot-point error of the fit
         sd_c = math.sqrt(var_c) if math.isfinite(var_c) else math.nan
         conf = min(1.0, coverage) * (score if math.isfinite(score) else 1.0)
@@ -1302,6 +1500,8 @@ def find_impacts(
             "head_location": s.get("head_location"), "direction": s.get("direction"),
         })
         ratios[iid] = rho
+        if s["b"] is not None:
+            brakes[iid] = brake
         for side, tid in sides:
             p = pre[side]
             m = meta_by.loc[tid]
@@ -1343,4 +1543,5 @@ def find_impacts(
     imp.attrs["dropped_events"] = dropped
     imp.attrs["deduplicated"] = deduplicated
     imp.attrs["impulse_ratio"] = {k: v for k, v in ratios.items() if k in set(imp["impact_id"])}
+    imp.attrs["brake_ratio"] = {k: v for k, v in brakes.items() if k in set(imp["impact_id"])}
     return imp, pim[list(PLAYER_IMPACT_COLUMNS)]
