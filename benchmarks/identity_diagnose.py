@@ -35,13 +35,23 @@ from benchmarks import velocity_pipeline as vp  # noqa: E402
 from tasks.synth.truth import load_truth  # noqa: E402
 
 
-def clip_rows(video: Path, track_kw: dict) -> pd.DataFrame:
+def clip_rows(video: Path, track_kw: dict, reid: bool = False) -> pd.DataFrame:
     d = vp._latest_chunks(video, "default")
     assert d is not None, video
     meta = json.loads((d / "meta.json").read_text())
     with np.load(d / "chunks.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
+    if reid:  # round 8: the re-ID sidecar (benchmarks/reid_sidecar.py) as RINKFLOW_REID says
+        from benchmarks.identity_sources import reid_track_kw
+
+        track_kw = {**track_kw, **reid_track_kw(d, arrays)}
     tracks, _, _ = vp._track_from_chunks(arrays, tuple(meta["image_wh"]), float(meta.get("fps", 30.0)), **track_kw)
+    return score_rows(video, tracks)
+
+
+def score_rows(video: Path, tracks: pd.DataFrame) -> pd.DataFrame:
+    """The scored rows of ``tracks`` (mapped as the velocity scorer maps them) with their IoU
+    against the scored object and the object their box is on (input of :func:`classify`)."""
     truth = load_truth(video.with_suffix(".truth"))
     tracks = tracks[tracks["role"] != "referee"].copy()
     tracks["_raw"] = tracks["track_id"]
@@ -136,9 +146,13 @@ def main() -> int:
     ap.add_argument("--cache", type=Path, default=ROOT / "data" / "bench" / "impacts" / "video")
     ap.add_argument("--kw", default="", help="module:function returning track_game keywords")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--reid", action="store_true", help="add the re-ID sidecar rows (RINKFLOW_REID settings)")
     args = ap.parse_args()
-    a, _, b = args.seeds.partition("-")
-    seeds = range(int(a), int(b or a) + 1)
+    if "," in args.seeds:
+        seeds: list[int] | range = [int(x) for x in args.seeds.split(",")]
+    else:
+        a, _, b = args.seeds.partition("-")
+        seeds = range(int(a), int(b or a) + 1)
     kw = {}
     if args.kw:
         m, _, f = args.kw.partition(":")
@@ -146,7 +160,7 @@ def main() -> int:
     parts = []
     for s in seeds:
         for cam in ("fixed", "panning"):
-            parts.append(classify(clip_rows(args.cache / f"game_{cam}_s{s}.mp4", kw)))
+            parts.append(classify(clip_rows(args.cache / f"game_{cam}_s{s}.mp4", kw, args.reid)))
     rel = pd.concat(parts, ignore_index=True)
     w = rel[rel["wrong"]]
     print(f"scored rows {len(rel)}, wrong identity {len(w)} ({len(w) / len(rel):.1%}), "

@@ -17,12 +17,13 @@ sys.path.insert(0, str(ROOT))
 from benchmarks import tracking as bt  # noqa: E402
 from benchmarks.identity_sources import crossing_config  # noqa: E402
 from tasks.tracking import PRESETS, track_game  # noqa: E402
+from tasks.tracking.crossing import CrossingConfig  # noqa: E402
 from tasks.tracking.metrics import evaluate_tracks  # noqa: E402
 
 
 def main() -> int:
     cache = ROOT / "data" / "bench" / "tracking"
-    arms = {"off": False, "on": crossing_config()}
+    arms: dict[str, CrossingConfig | bool] = {"off": False, "on": crossing_config()}
     groups: dict[str, dict[str, list]] = {}
     for camera in ("panning", "fixed"):
         for seed in range(20, 26):

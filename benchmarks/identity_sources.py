@@ -63,3 +63,66 @@ def retrack_crossing_off(truth_dir: Path, video: Path | None, rng: np.random.Gen
 
 retrack_crossing_on.cache_tag = retrack_tag  # type: ignore[attr-defined]
 retrack_crossing_off.cache_tag = retrack_tag  # type: ignore[attr-defined]
+
+
+# --- round 8: the re-ID embedding (tasks/tracking/reid.py) -------------------------------------
+
+def reid_use() -> Any:
+    """:class:`~tasks.tracking.reid.ReidUse` from ``RINKFLOW_REID`` (``name=value`` pairs joined
+    by commas, e.g. ``tracker_weight=0.3,merge_app_max=0.6``; default ``ReidUse()``)."""
+    from tasks.tracking.reid import ReidUse
+
+    spec = os.environ.get("RINKFLOW_REID", "").strip()
+    types = {f.name: f.type for f in dataclasses.fields(ReidUse)}
+    kw: dict[str, Any] = {}
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        k, _, v = part.partition("=")
+        kw[k] = v.strip().lower() in ("1", "true") if str(types.get(k, "")) == "bool" else float(v)
+    return ReidUse(**kw)
+
+
+def reid_track_kw(entry: Path, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """track_game keywords adding the re-ID sidecar of chain entry ``entry``
+    (benchmarks/reid_sidecar.py) per frame and :func:`reid_use`."""
+    from benchmarks.reid_sidecar import load_sidecar
+    from flows import stages
+
+    side = load_sidecar(entry, len(arrays["det_frame"]))
+    _, per_frame = stages.detections_from_chunks({**arrays, "feat": side})
+    return {"reid_features": per_frame, "reid": reid_use()}
+
+
+def retrack_reid(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                 detector: str = "default") -> ClipInput:
+    """:func:`retrack_source` (crossing off, the default) plus the re-ID sidecar rows used as
+    ``RINKFLOW_REID`` says."""
+    import json
+
+    from benchmarks import velocity_pipeline as vp
+
+    if video is None:
+        raise vp.PipelineSourceError("video: expected the clip's mp4 path (run with --video), got None")
+    d = vp._latest_chunks(Path(video), detector)
+    if d is None:
+        raise vp.PipelineSourceError(f"no chain entry with chunks.npz for {Path(video).stem}")
+    meta = json.loads((d / "meta.json").read_text())
+    with np.load(d / "chunks.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    wh = (int(meta["image_wh"][0]), int(meta["image_wh"][1]))
+    kw = reid_track_kw(d, arrays)
+    if os.environ.get("RINKFLOW_REID_CROSSING", "").strip():
+        kw["crossing"] = crossing_config()
+    tracks, H, rmse = vp._track_from_chunks(arrays, wh, float(meta.get("fps", 30.0)), **kw)
+    return vp._identify(truth_dir, tracks, H, rmse, wh)
+
+
+def _reid_tag() -> str:
+    """retrack_tag plus the RINKFLOW_REID / RINKFLOW_REID_CROSSING settings (prepared-clip caches
+    keyed by it must not mix settings)."""
+    import hashlib
+
+    spec = os.environ.get("RINKFLOW_REID", "") + "|" + os.environ.get("RINKFLOW_REID_CROSSING", "")
+    return retrack_tag() + "r" + hashlib.sha256(spec.encode()).hexdigest()[:8]
+
+
+retrack_reid.cache_tag = _reid_tag  # type: ignore[attr-defined]

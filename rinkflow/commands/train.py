@@ -25,9 +25,13 @@ _EPILOG = (
     "The second-stage landmark point refiner (fine heatmaps over full-resolution crops at RinkNet's "
     "landmark candidates; ~20 min single thread):\n\n"
     "  rinkflow train --stage landmarks --out models --threads 1\n\n"
-    "writes OUT/landmarks.safetensors, OUT/landmarks.onnx and OUT/landmarks.json. --stage all trains all three."
+    "writes OUT/landmarks.safetensors, OUT/landmarks.onnx and OUT/landmarks.json. --stage all trains all three.\n\n"
+    "The tracker's re-identification embedding (jittered truth crops of oracle game clips, "
+    "seeds 6001–6080; batches of one clip and one team; ~30 min single thread; not part of --stage all):\n\n"
+    "  rinkflow train --stage reid --out models --threads 1\n\n"
+    "writes OUT/reid.safetensors, OUT/reid.onnx and OUT/reid.json."
 )
-STAGES = ("rinknet", "refiner", "landmarks", "all")
+STAGES = ("rinknet", "refiner", "landmarks", "all", "reid")
 
 
 def register(app: typer.Typer) -> None:
@@ -115,6 +119,16 @@ def register(app: typer.Typer) -> None:
             "", "--landmarks-extra-group-crops",
             help="Truth crops per visible landmark by group in the extra cache, e.g. circle_point=3,crease_point=2 (others: 1)."
         ),
+        reid_cache: Path = typer.Option(
+            Path("warehouse/cache/reid_train.npz"), "--reid-cache", help="Re-ID training crops (.npz; rebuilt when stale)."
+        ),
+        reid_clips: int = typer.Option(80, "--reid-clips", help="Oracle game clips rendered for the re-ID embedding."),
+        reid_frames_per_clip: int = typer.Option(20, "--reid-frames-per-clip", help="Frames per re-ID clip."),
+        reid_seed0: int = typer.Option(
+            6001, "--reid-seed0", help="First re-ID clip seed (unused elsewhere: 6001–6999; benchmarks use 9101+)."
+        ),
+        reid_steps: int = typer.Option(8000, "--reid-steps", help="Re-ID optimiser steps."),
+        reid_minutes: float = typer.Option(25.0, "--reid-minutes", help="Stop re-ID training after this long."),
     ) -> None:
         """Train RinkNet (persons + landmarks, one network) and/or its person refiner on frames
         rendered by the oracle."""
@@ -141,6 +155,21 @@ def register(app: typer.Typer) -> None:
                              _extra_landmark_data(landmarks_extra_cache, landmarks_extra_clips, landmarks_extra_frames_per_clip,
                                                   landmarks_extra_seed0, landmarks_extra_modes, landmarks_extra_group_crops))
             typer.echo(str(out / "landmarks.json"))
+        if stage == "reid":
+            import torch
+
+            from tasks.tracking.reid_training import (
+                ReidDataConfig,
+                ReidTrainConfig,
+                run_reid_training,
+            )
+
+            torch.set_num_threads(threads)
+            run_reid_training(out, reid_cache,
+                              ReidDataConfig(clips=reid_clips, seed0=reid_seed0, frames_per_clip=reid_frames_per_clip),
+                              ReidTrainConfig(steps=reid_steps, max_minutes=reid_minutes, seed=seed, num_threads=threads),
+                              command="rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]), progress=say_r)
+            typer.echo(str(out / "reid.json"))
 
 
 def _extra_landmark_data(

@@ -8,6 +8,7 @@ stitched into ``player_id``, and foot points are projected to rink metres.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,6 +21,7 @@ from tasks.detection.types import Detections
 from tasks.synth.camera import apply_homography
 from tasks.tracking.crossing import CrossingConfig, resolve_crossings
 from tasks.tracking.errors import TrackingInputError
+from tasks.tracking.reid import ReidUse, blend_features
 from tasks.tracking.splitting import SplitConfig, split_tracks
 from tasks.tracking.stitching import StitchConfig, apply_roster, load_roster, stitch_fragments
 from tasks.tracking.teams import cluster_teams, vote_roles_and_teams
@@ -36,7 +38,9 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
                H: npt.ArrayLike | None, fps: float, config: TrackerConfig | None = None,
                stitch: StitchConfig | bool | None = True, roster: str | Path | pd.DataFrame | None = None,
                max_interp_s: float = 0.5, split: SplitConfig | bool = True,
-               crossing: CrossingConfig | bool = False) -> pd.DataFrame:
+               crossing: CrossingConfig | bool = False,
+               reid_features: Sequence[npt.NDArray[np.float32] | None] | None = None,
+               reid: ReidUse | None = None) -> pd.DataFrame:
     """Track one game.
 
     Args:
@@ -57,6 +61,10 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
             benchmark clips it fired 3 times in 42 clips (all correct; per-frame velocity bands
             +0.05 pp) and the ``cv`` rule reads a teammates' bounce as a swap
             (docs/benchmarks/tracking.md, round 7).
+        reid_features: per frame (N_f, D) re-ID embeddings
+            (:func:`tasks.tracking.reid.reid_features`), or None; used only with ``reid``.
+        reid: where the re-ID rows enter (:class:`tasks.tracking.reid.ReidUse`); None (default):
+            nowhere (the colour features alone, as before round 8).
         max_interp_s: gaps of a track up to this long (missed or occluded detections) are
             filled by linear interpolation of the box; such rows have ``interpolated`` True and
             ``score`` 0. 0 disables.
@@ -75,7 +83,11 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         Hs = np.asarray(H, dtype=float)
         if Hs.shape != (F, 3, 3):
             raise TrackingInputError("H", f"shape ({F}, 3, 3)", Hs.shape)
+    if reid_features is not None and len(reid_features) != F:
+        raise TrackingInputError("reid_features", f"{F} per-frame arrays (one per detections frame)", len(reid_features))
+    use_reid = reid is not None and reid_features is not None
     tracker = RinkTracker(fps, config)
+    reid_rows: list[npt.NDArray[np.float64]] = []
     cols: dict[str, list[npt.NDArray]] = {k: [] for k in ("frame", "track_id", "det", "xyxy", "score", "role", "team",
                                                            "contact")}
     feat_rows: list[npt.NDArray[np.float64]] = []
@@ -84,7 +96,11 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         det = detections[f]
         fe = features[f] if features is not None else None
         Hf = Hs[f] if np.isfinite(Hs[f]).all() else None
-        ids = tracker.update(det, fe, Hf)
+        re = reid_features[f] if use_reid and reid_features is not None else None
+        if re is not None and len(re) != len(det):
+            raise TrackingInputError("reid_features", f"({len(det)}, D) rows in frame {f}", np.shape(re))
+        fe_track = blend_features(fe, re, reid.tracker_weight) if reid is not None and re is not None else fe
+        ids = tracker.update(det, fe_track, Hf)
         confirmed.update(ids[ids >= 0].tolist())
         all_ids = tracker.last_assignment
         sel = np.flatnonzero(all_ids >= 0)
@@ -100,6 +116,8 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
                                else det.contact_uv[sel].astype(float))
         if fe is not None:
             feat_rows.append(np.asarray(fe, dtype=float)[sel])
+        if re is not None:
+            reid_rows.append(np.asarray(re, dtype=float)[sel])
     counters = dict(tracker.counters)
     if not cols["frame"]:
         out = pd.DataFrame({c: pd.Series(dtype=float) for c in COLUMNS})
@@ -121,12 +139,19 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     keep = df["track_id"].isin(confirmed).to_numpy()
     df = df[keep].reset_index(drop=True)
     feats = feats[keep] if feats is not None else None
+    rfeats = np.concatenate(reid_rows)[keep] if use_reid and len(reid_rows) == len(cols["frame"]) else None
 
     if split is not False:
         sp = split if isinstance(split, SplitConfig) else SplitConfig()
+        cut_feats = feats
+        if reid is not None and rfeats is not None:
+            sp = dataclasses.replace(sp, merge_app_max=reid.merge_app_max, merge_app_weight=reid.merge_app_weight)
+            if reid.cut_jump > 0:
+                sp = dataclasses.replace(sp, appearance_jump=reid.cut_jump)
+                cut_feats = rfeats
         new_ids, cuts = split_tracks(df["track_id"].to_numpy(), df["frame"].to_numpy(), df["_role"].to_numpy(),
-                                     df["_team"].to_numpy(), feats, _rink_points(df, Hs), fps, sp,
-                                     df[["x1", "y1", "x2", "y2"]].to_numpy(float))
+                                     df["_team"].to_numpy(), cut_feats, _rink_points(df, Hs), fps, sp,
+                                     df[["x1", "y1", "x2", "y2"]].to_numpy(float), link_features=rfeats)
         df["track_id"] = new_ids
         counters["track_splits"] = sum(why not in ("shared", "crossed") for _, _, why in cuts)
         for _, _, why in cuts:
@@ -138,7 +163,8 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
 
         new_ids, swaps = resolve_crossings(df["track_id"].to_numpy(), df["frame"].to_numpy(), _rink_points(df, Hs),
                                            identity_labels(df["_role"].to_numpy(), df["_team"].to_numpy()), fps, cc,
-                                           feats)
+                                           rfeats if reid is not None and reid.crossing and rfeats is not None
+                                           else feats)
         df["track_id"] = new_ids
         counters["crossing_swaps"] = len(swaps)
 

@@ -66,6 +66,11 @@ class SplitConfig:
         crossed_iou: see :func:`swap_crossed_rows`; 0 disables.
         merge_link_frames / merge_iou / merge_max_speed_mps / merge_slack_m: see
             :func:`link_merge_gaps`; ``merge_link_frames`` 0 disables.
+        merge_app_max / merge_app_weight / merge_app_rows: appearance at a merge link (with
+            ``features`` given to :func:`link_merge_gaps`, e.g. the re-ID embedding): the cosine
+            distance of the mean feature of A's last and C's first ``merge_app_rows`` rows must
+            be ≤ ``merge_app_max`` (0: no gate) and adds ``merge_app_weight`` × it to the link
+            cost (0: none). Both 0 by default (round 8, docs/benchmarks/tracking.md).
     """
 
     min_segment_rows: int = 6
@@ -82,6 +87,9 @@ class SplitConfig:
     merge_iou: float = 0.05
     merge_max_speed_mps: float = 10.0
     merge_slack_m: float = 1.5
+    merge_app_max: float = 0.0
+    merge_app_weight: float = 0.0
+    merge_app_rows: int = 10
 
     def __post_init__(self) -> None:
         if not (isinstance(self.merge_link_frames, int) and not isinstance(self.merge_link_frames, bool)
@@ -97,7 +105,11 @@ class SplitConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
                 raise InvalidArgumentError(name, v, "a number in [0, 1]")
-        for name in ("min_segment_rows", "appearance_window", "shared_max_gap"):
+        for name in ("merge_app_max", "merge_app_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise InvalidArgumentError(name, v, "a finite number ≥ 0 (0 disables)")
+        for name in ("min_segment_rows", "appearance_window", "shared_max_gap", "merge_app_rows"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise InvalidArgumentError(name, v, "an integer ≥ 1")
@@ -339,6 +351,7 @@ def reassign_shared_rows(track_ids: IntArray, frames: IntArray, xyxy: FloatArray
 def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.ArrayLike, teams: npt.ArrayLike,
                  features: FloatArray | None, rink_xy: FloatArray | None, fps: float,
                  config: SplitConfig | None = None, xyxy: FloatArray | None = None,
+                 link_features: FloatArray | None = None,
                  ) -> tuple[IntArray, list[tuple[int, int, str]]]:
     """Cut tracks where their identity changed.
 
@@ -349,6 +362,8 @@ def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.Arr
         rink_xy: (N, 2) foot point in rink metres per row (NaN: none) or None.
         fps: frame rate.
         xyxy: (N, 4) boxes per row, or None (then no :func:`reassign_shared_rows`).
+        link_features: (N, D) features :func:`link_merge_gaps` compares (``merge_app_*``), or
+            None (no appearance at merge links).
 
     Returns:
         ``(new_ids, cuts)``: (N,) int64 track id per row after splitting, and one
@@ -406,12 +421,14 @@ def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.Arr
             cuts.append((old, int(fr[rows[k]]), found[k]))
             next_id += 1
     if xyxy is not None and config.merge_link_frames > 0:
-        new_ids, _ = link_merge_gaps(new_ids, fr, np.asarray(xyxy, dtype=float), labels, rink_xy, fps, config)
+        new_ids, _ = link_merge_gaps(new_ids, fr, np.asarray(xyxy, dtype=float), labels, rink_xy, fps, config,
+                                     link_features)
     return new_ids, cuts
 
 
 def link_merge_gaps(track_ids: npt.ArrayLike, frames: npt.ArrayLike, xyxy: FloatArray, labels: npt.ArrayLike,
                     rink_xy: FloatArray | None, fps: float, config: SplitConfig | None = None,
+                    features: FloatArray | None = None,
                     ) -> tuple[IntArray, list[tuple[int, int, int]]]:
     """Give a track that starts just after a merge the id of the track the merge interrupted.
 
@@ -430,7 +447,9 @@ def link_merge_gaps(track_ids: npt.ArrayLike, frames: npt.ArrayLike, xyxy: Float
 
     Args:
         track_ids, frames: (N,) per row; xyxy: (N, 4) boxes; labels: (N,) from
-            :func:`identity_labels`; rink_xy: (N, 2) foot points (NaN: none) or None.
+            :func:`identity_labels`; rink_xy: (N, 2) foot points (NaN: none) or None;
+            features: (N, D) L2-normalised appearance rows (NaN: none) for the
+            ``merge_app_*`` gate and cost, or None.
 
     Returns:
         ((N,) track ids after linking, one ``(A, C, missing frames between them)`` per link, by
@@ -469,6 +488,25 @@ def link_merge_gaps(track_ids: npt.ArrayLike, frames: npt.ArrayLike, xyxy: Float
     end_of = {int(tid[g[0]]): int(fr[g[-1]]) for g in groups}
     row_of = {(int(t), int(f)): r for r, (t, f) in enumerate(zip(tid.tolist(), fr.tolist(), strict=True))}
     start_fr = fr[starts]
+    use_app = features is not None and (config.merge_app_max > 0 or config.merge_app_weight > 0)
+    feats = np.asarray(features, dtype=float) if use_app and features is not None else None
+    if feats is not None and feats.shape[0] != n:
+        raise TrackingInputError("features", f"{n} rows aligned with track_ids", feats.shape)
+    pos_in_group = {int(tid[g[0]]): g for g in groups}
+
+    def side_mean(r: int, before: bool) -> FloatArray | None:
+        """Mean feature of the ≤ merge_app_rows rows of r's track ending (before) / starting at r."""
+        assert feats is not None
+        g = pos_in_group[int(tid[r])]
+        k = int(np.flatnonzero(g == r)[0])
+        rows = g[max(0, k - config.merge_app_rows + 1) : k + 1] if before else g[k : k + config.merge_app_rows]
+        fe = feats[rows]
+        fe = fe[np.isfinite(fe).all(axis=1)]
+        if len(fe) == 0:
+            return None
+        v = fe.mean(axis=0)
+        return np.asarray(v / max(float(np.linalg.norm(v)), 1e-12), dtype=float)
+
     cost = np.full((len(ends), len(starts)), INFEASIBLE)
     for i, ra in enumerate(ends.tolist()):
         a, ea = int(tid[ra]), int(fr[ra])
@@ -499,7 +537,14 @@ def link_merge_gaps(track_ids: npt.ArrayLike, frames: npt.ArrayLike, xyxy: Float
                 jump = config.merge_slack_m
             elif jump > config.merge_slack_m + config.merge_max_speed_mps * (sc - ea) / fps:
                 continue
-            cost[i, j] = (sc - ea) / max_gap + jump / config.merge_slack_m
+            app = 0.0
+            if feats is not None:
+                ma, mc = side_mean(ra, True), side_mean(rc, False)
+                if ma is not None and mc is not None:
+                    app = 1.0 - float(ma @ mc)
+                    if config.merge_app_max > 0 and app > config.merge_app_max:
+                        continue
+            cost[i, j] = (sc - ea) / max_gap + jump / config.merge_slack_m + config.merge_app_weight * app
     matches, _, _ = linear_assignment(cost, INFEASIBLE / 2)
     next_id = int(tid.max()) + 1
     links: list[tuple[int, int, int]] = []
