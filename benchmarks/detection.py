@@ -422,6 +422,218 @@ def print_landmark_report(r: dict[str, Any]) -> None:
                   f"{a['median_err_px']:.2f} | {a['p95_err_px']:.2f} | {res[mode]['ms_per_frame']:.1f} |")
 
 
+# --- landmarks in video context (Round 8) ----------------------------------------------------
+
+#: the detector run of the context benchmark: v3 + geometric check, weak peaks kept; its
+#: records give the refiner-off points (the refiner's input), v3's (before the check) and the
+#: check's (the output) from one run
+CONTEXT_CHECK = {"geometry_threshold": 0.1, "geometry_px": 3.0, "geometry_cold_start": True, "weak_threshold": 0.05}
+CONTEXT_DETECTORS = ("off", "v3", "check")
+
+
+def context_collect(
+    mode: str, clips: int, frames_per_clip: int, seed0: int, threads: int, model_dir: Path | None = None,
+    points_dir: Path | None = None, n_context: int = 90, log: Any = None,
+) -> list[dict[str, Any]]:
+    """Each eval clip of ``mode`` run as the pipeline runs a chunk: its first ``n_context``
+    frames rendered in order, the detector's view for one video (``for_video()``) over them in
+    batches of 4, and the inter-frame registration of ``localize_chunk`` (person boxes masked).
+    Per clip: the landmarks of every frame by detector (``off`` / ``v3`` / ``check``, see
+    :data:`CONTEXT_CHECK`), the refiner's weak peaks (≥ 0.05), the registrations, the truth at
+    the sampled frames (the isolated benchmark's ``frames_per_clip`` frames of the clip) and, for
+    the sanity check, the detector's output on each clip's first frame run alone."""
+    from tasks.detection.landmark_point import LandmarkPointDecodeConfig, load_point_manifest
+    from tasks.homography.interframe import InterframeTracker, static_mask
+    from tasks.rink import LANDMARK_GROUPS
+    from tasks.synth.clip import PreparedClip
+
+    base = LandmarkPointDecodeConfig(**{**load_point_manifest(points_dir).get("decode", {}), **CONTEXT_CHECK})
+    det0 = RinkNetDetector(model_dir, num_threads=threads, refine=False, decode=DecodeConfig(), landmark_points=True,
+                           landmark_points_dir=points_dir, landmark_points_config=base)
+    out = []
+    for cfg in eval_configs(mode, clips, seed0):
+        n = min(n_context, cfg.n_frames)
+        sample = [int(k) for k in np.linspace(0, cfg.n_frames - 1, frames_per_clip).round().astype(int) if k < n]
+        clip = PreparedClip(cfg)
+        det = det0.for_video()
+        tracker = InterframeTracker()
+        rec: dict[str, Any] = {"seed": cfg.seed, "mode": mode, "sample": sample, "truth": {}, "inter": [],
+                               **{k: [] for k in (*CONTEXT_DETECTORS, "weak")}, "cpu_detect_s": 0.0, "cpu_register_s": 0.0}
+        prev_mask = None
+        for b0 in range(0, n, det.batch_size):
+            imgs = []
+            for k in range(b0, min(n, b0 + det.batch_size)):
+                img, ft = clip.render(k, cfg.jpeg_quality)
+                imgs.append(img)
+                if k in sample:
+                    *_, pts, grp = truth_labels(ft, 1.0, 1.0)
+                    rec["truth"][k] = (pts, [LANDMARK_GROUPS[g] for g in grp])
+                if k == 0:  # sanity: the first frame alone, fresh state (nothing carried over)
+                    rec["alone0"] = det0.for_video().detect_all([img.copy()])[1][0]
+            t = time.process_time()
+            persons, lms = det.detect_all(imgs)
+            rec["cpu_detect_s"] += time.process_time() - t
+            for r, lm in zip(det.last_refiner_records, lms, strict=True):
+                rec["off"].append(r.first)
+                rec["v3"].append(r.unchecked)
+                rec["check"].append(lm)
+                rec["weak"].append(r.weak)
+            t = time.process_time()
+            for img, d in zip(imgs, persons, strict=True):
+                g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+                rec["inter"].append(tracker.step(g, prev_mask, guess=rec["inter"][-1] if rec["inter"] else None))
+                prev_mask = static_mask(g.shape[:2], d.xyxy)
+            rec["cpu_register_s"] += time.process_time() - t
+        rec["rink"] = cfg.rink
+        rec["image_wh"] = (cfg.width, cfg.height)
+        if log is not None:
+            print(f"  context {mode} seed {cfg.seed}: {n} frames, detect {rec['cpu_detect_s']:.0f} s cpu", file=log, flush=True)
+        out.append(rec)
+    return out
+
+
+def context_score(
+    clips: list[dict[str, Any]], detector: str, after: Any = None, loc_cache: dict[Any, Any] | None = None,
+) -> dict[str, Any]:
+    """Landmark scores at the sampled frames of context clips (see :func:`context_collect`):
+    ``detector``'s landmarks as they are (``after`` None), or after the step that follows
+    ``localize_chunk`` (:func:`tasks.homography.landmarks_after.after_chunk` with config
+    ``after``; the chunk measured with ``measure_chunk`` on the cached registrations, once per
+    clip and detector when ``loc_cache`` is given — that measurement is the pipeline's
+    ``localize_chunk``, not the step's cost). Returns per mode and ``all``: 3 / 5 px scores, the
+    step's CPU ms per frame (without that first measurement)."""
+    from tasks.detection.metrics import landmark_scores as scores
+    from tasks.homography.chunk import measure_chunk
+    from tasks.homography.landmarks_after import after_chunk
+
+    by_mode: dict[str, tuple[list[Any], list[Any]]] = {}
+    cpu = 0.0
+    nfr = 0
+    for c in clips:
+        det_name, _, how = detector.partition("+")  # "check+shared_centre": localize_chunk(shared_centre=True)
+        lms = c[det_name]
+        if after is not None:
+            key = (c["mode"], c["seed"], detector)
+            loc = None if loc_cache is None else loc_cache.get(key)
+            if loc is None:
+                loc = measure_chunk(lms, c["inter"], c["rink"], image_wh=c["image_wh"], shared_centre=how == "shared_centre")
+                if loc_cache is not None:
+                    loc_cache[key] = loc
+            t = time.process_time()
+            lms, _ = after_chunk(lms, c["weak"], loc, c["image_wh"], c["rink"], after)
+            cpu += time.process_time() - t
+        nfr += len(lms)
+        p, tr = by_mode.setdefault(c["mode"], ([], []))
+        for k in c["sample"]:
+            p.append(lms[k])
+            tr.append(c["truth"][k])
+    res: dict[str, Any] = {}
+    allp: list[Any] = []
+    allt: list[Any] = []
+    for m, (p, tr) in by_mode.items():
+        res[m] = {"3px": scores(p, tr, 3.0), "5px": scores(p, tr, 5.0)}
+        allp += p
+        allt += tr
+    res["all"] = {"3px": scores(allp, allt, 3.0), "5px": scores(allp, allt, 5.0), "step_cpu_ms_per_frame": 1000 * cpu / max(nfr, 1)}
+    return res
+
+
+def context_sanity(clips: list[dict[str, Any]]) -> dict[str, Any]:
+    """Frame 0 of each clip (nothing carried over): the context run's check-detector output vs
+    the same frame run alone, scored the same way, and the largest point difference."""
+    from tasks.detection.metrics import landmark_scores as scores
+
+    a = [c["check"][0] for c in clips if 0 in c["sample"]]
+    b = [c["alone0"] for c in clips if 0 in c["sample"]]
+    t = [c["truth"][0] for c in clips if 0 in c["sample"]]
+    same = all(len(x) == len(y) and (len(x) == 0 or float(np.abs(np.sort(x.uv, axis=0) - np.sort(y.uv, axis=0)).max()) < 1e-3)
+               for x, y in zip(a, b, strict=True))
+    return {"frames": len(a), "context_3px": scores(a, t, 3.0), "alone_3px": scores(b, t, 3.0), "identical_points": same}
+
+
+def context_variants(which: str) -> dict[str, tuple[str, Any]]:
+    """Named (detector, after-step config) pairs of the context benchmark."""
+    from tasks.homography.landmarks_after import AfterLocalisationConfig as A
+
+    base = {f"{d} (no step)": (d, None) for d in CONTEXT_DETECTORS}
+    if which == "tune":
+        v = {
+            "v3 + step": ("v3", A()),
+            "check + step": ("check", A()),
+            "check + step ≥ 0.05": ("check", A(min_score=0.05)),
+            "check + step ≥ 0.15": ("check", A(min_score=0.15)),
+            "check + step 2 px": ("check", A(px=2.0)),
+            "check + step 4 px": ("check", A(px=4.0)),
+            "check + step, carried only ≤ 30": ("check", A(max_carry_age=30)),
+            "check + step, measured ≥ 6 inliers": ("check", A(min_inliers=6)),
+            "check + step, no carried": ("check", A(use_carried=False)),
+            "check + step, refit": ("check", A(refit=True)),
+            "check + step, drop > 8 px": ("check", A(drop_px=8.0)),
+            "check + step, drop > 5 px": ("check", A(drop_px=5.0)),
+        }
+        return {**base, **v}
+    if which == "final":
+        # Round 8's held-out comparison: the three detectors as they are, and the chosen step
+        return {**base, "check + step (chosen: AfterLocalisationConfig defaults)": ("check", A()),
+                "v3 + step (chosen step without the check)": ("v3", A())}
+    return base
+
+
+def context_main(args: Any) -> None:
+    """``--context``: collect (or load) the context runs, score the variants, print a table."""
+    key = f"{args.clips_per_mode}x{args.frames_per_clip}@{args.seed0}/{args.context}"
+    stored: dict[str, Any] = {}
+    if args.context_cache and args.context_cache.is_file():
+        with open(args.context_cache, "rb") as fh:
+            stored = pickle.load(fh)
+        if stored.get("key") != key:
+            raise SystemExit(f"{args.context_cache} holds {stored.get('key')}, not {key}")
+    clips: dict[str, list[dict[str, Any]]] = stored.get("clips", {})
+    for mode in MODES:
+        if mode in clips:
+            continue
+        t = time.perf_counter()
+        clips[mode] = context_collect(mode, args.clips_per_mode, args.frames_per_clip, args.seed0, args.threads,
+                                      args.model_dir, args.landmark_points_dir, args.context, log=sys.stderr)
+        print(f"{mode}: {len(clips[mode])} clips in {time.perf_counter() - t:.0f}s", file=sys.stderr)
+        if args.context_cache:
+            args.context_cache.parent.mkdir(parents=True, exist_ok=True)
+            tmp = args.context_cache.with_name(args.context_cache.name + f".{os.getpid()}.partial")
+            with open(tmp, "wb") as fh:
+                pickle.dump({"key": key, "clips": clips}, fh)
+            tmp.replace(args.context_cache)
+    every = [c for m in MODES for c in clips[m]]
+    if args.context_collect_only:
+        return
+    nfr = sum(len(c["off"]) for c in every)
+    report: dict[str, Any] = {
+        "sanity_frame0": context_sanity(every),
+        "cpu_ms_per_frame": {"detect_check": 1000 * sum(c["cpu_detect_s"] for c in every) / nfr,
+                             "register": 1000 * sum(c["cpu_register_s"] for c in every) / nfr},
+        "variants": {},
+    }
+    locs: dict[Any, Any] = {}
+    for name, (d, after) in context_variants(args.context_variants).items():
+        report["variants"][name] = {"detector": d, "after": None if after is None else str(after),
+                                    **context_score(every, d, after, locs)}
+    print("| mode | variant | ≤3 px | ≤5 px | precision@3 px | median px | p95 px | step ms/frame |")
+    print("|---|---|---|---|---|---|---|---|")
+    for mode in (*MODES, "all"):
+        for name, r in report["variants"].items():
+            a, b = r[mode]["3px"], r[mode]["5px"]
+            ms = r["all"]["step_cpu_ms_per_frame"] if mode == "all" else float("nan")
+            print(f"| {mode} | {name} | {a['recall']:.3f} | {b['recall']:.3f} | {a['precision']:.3f} | "
+                  f"{a['median_err_px']:.2f} | {a['p95_err_px']:.2f} | {ms:.1f} |")
+    sn = report["sanity_frame0"]
+    print(f"\nsanity (frame 0 of {sn['frames']} clips): context ≤3 px {sn['context_3px']['recall']:.3f}, "
+          f"alone {sn['alone_3px']['recall']:.3f}, identical points: {sn['identical_points']}")
+    print(f"cpu ms/frame: detector (v3 + check) {report['cpu_ms_per_frame']['detect_check']:.1f}, "
+          f"registration {report['cpu_ms_per_frame']['register']:.1f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2, default=str))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model-dir", type=Path, default=None)
@@ -441,10 +653,21 @@ def main() -> None:
     ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final", "r6", "r7", "r7b", "final7"), default="all",
                     help="which landmark decoders (--landmarks): all, the point refiner's variants, its round-5 decode options, "
                          "the final comparison, the round-6 candidates (r6), round 7's geometric check (r7, r7b) and its held-out comparison (final7)")
+    ap.add_argument("--context", type=int, default=0,
+                    help="landmarks in video context (Round 8): run the first N frames of each eval clip in order "
+                         "(90 = whole clip) as a pipeline chunk, score the sampled frames; 0: off")
+    ap.add_argument("--context-cache", type=Path, default=None, help="pickle of the context runs (reused; --context)")
+    ap.add_argument("--context-collect-only", action="store_true",
+                    help="only run (and cache) the context clips; score nothing (held-out sets before their one look)")
+    ap.add_argument("--context-variants", choices=("base", "tune", "final"), default="base",
+                    help="detector / after-localisation step pairs scored (--context)")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(args.threads)
+    if args.context:
+        context_main(args)
+        return
     # mAP is computed over all boxes above 0.05 (COCO practice); landmarks at the default 0.3
     det = None if args.render_only or args.refiner or args.landmarks else RinkNetDetector(
         args.model_dir, num_threads=args.threads, decode=DecodeConfig(person_threshold=0.05), refine=False

@@ -19,6 +19,11 @@ corroborated_threshold=0.1 corroborate=both``.
 ``--loo-max-inliers N`` sets :func:`tasks.homography.localize_chunk`'s leave-one-out check
 (frames with 4..N inliers; 0 = off).
 
+``--landmark-after KEY=VALUE ...`` (Round 8) runs the step after localisation
+(:mod:`tasks.homography.landmarks_after`, fields of ``AfterLocalisationConfig``; ``on`` for its
+defaults) on each clip's ``localize_chunk`` result as the flows' chunk stage does; with
+``refit=true`` the clip's homographies are those measured again with the added points.
+
 Every other argument goes to ``benchmarks/homography.py`` unchanged.
 """
 
@@ -58,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="localize_chunk's leave-one-out check of fits with 4..N inliers (0 = off; default: its default)")
     ap.add_argument("--loo-groups", default=None,
                     help="comma-separated groups the leave-one-out check may drop ('any': every group; default: its default)")
+    ap.add_argument("--landmark-after", nargs="+", default=None, metavar="KEY=VALUE",
+                    help="the step after localisation (Round 8): 'on' or AfterLocalisationConfig fields (JSON values)")
     args, rest = ap.parse_known_args(argv)
     loo_kw: dict[str, Any] = {}
     if args.loo_max_inliers is not None:
@@ -89,6 +96,21 @@ def main(argv: list[str] | None = None) -> int:
                 over[key] = val
         lp_config = LandmarkPointDecodeConfig(**{**load_point_manifest(args.landmark_points_dir).get("decode", {}), **over})
 
+    after_kw: dict[str, object] | None = None
+    if args.landmark_after:
+        after_kw = {}
+        for item in args.landmark_after:
+            if item == "on":
+                continue
+            key, sep, val = item.partition("=")
+            if not sep:
+                ap.error(f"--landmark-after: expected KEY=VALUE or on, got {item!r}")
+            try:
+                after_kw[key] = json.loads(val)
+            except json.JSONDecodeError:
+                after_kw[key] = val
+    made: list[Any] = []
+
     def detector(name: str = "default", **kw: object) -> object:
         if name in ("default", "rinknet_torch"):
             kw.setdefault("landmark_refine", flag)
@@ -100,12 +122,31 @@ def main(argv: list[str] | None = None) -> int:
                 kw.setdefault("landmark_points_config", lp_config)
             if args.landmark_refine == "before":
                 kw.setdefault("decode", DecodeConfig(landmark_subpixel=False))
-        return get_landmark_detector(name, **kw)
+            if after_kw is not None:
+                kw.setdefault("landmark_after", after_kw)
+        made.append(get_landmark_detector(name, **kw))
+        return made[-1]
+
+    if after_kw is not None:
+        from tasks.homography.landmarks_after import after_chunk
+
+        plain = bench.localize_chunk
+
+        def localize_after(grays: Any, lms: Any, rink: Any, **kw: Any) -> Any:
+            loc = plain(grays, lms, rink, **kw)
+            det = made[-1]
+            weak = det.weak_landmarks
+            if det.landmark_after is None or weak is None or len(weak) != len(lms):
+                raise SystemExit("--landmark-after: the detector kept no weak peaks for these frames")
+            return after_chunk(lms, weak, loc, kw["image_wh"], rink, det.landmark_after)[1]
+
+        bench.localize_chunk = localize_after  # type: ignore[assignment]
 
     bench.get_landmark_detector = functools.update_wrapper(detector, get_landmark_detector)  # type: ignore[assignment]
     print(f"landmark_refine={args.landmark_refine} landmark_points={args.landmark_points or 'default'}"
           + "".join(f" {k}={v}" for k, v in loo_kw.items())
-          + (f" landmark_points_config={lp_config}" if lp_config is not None else ""))
+          + (f" landmark_points_config={lp_config}" if lp_config is not None else "")
+          + (f" landmark_after={after_kw}" if after_kw is not None else ""))
     return int(bench.main(rest))
 
 

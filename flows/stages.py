@@ -280,19 +280,23 @@ def analyze_chunk(
                 if features_fn is not None and len(d):
                     det["feat"].append(np.asarray(features_fn(img, d), dtype=np.float32).reshape(len(d), -1))
         tick("features")
-        if lms is not None:
-            for idx, lm in zip(idxs, lms, strict=True):
-                lmk["frame"].append(np.full(len(lm), idx, np.int64))
-                lmk["uv"].append(lm.uv)
-                lmk["score"].append(lm.score)
-                lmk["group"].append(lm.group.astype(object))
-                lmk["name"].append(lm.name.astype(object))
         if localize is not None and lms is not None and static_mask is not None:
             grays = [_gray(img) for img in imgs]
             masks = [static_mask(g.shape[:2], d.xyxy) for g, d in zip(grays, dets, strict=True)] \
                 if dets is not None else None
             loc = localize(grays, lms, rink, image_wh=(job.width, job.height), masks=masks,
                            prev_gray=prev_gray, prev_H=prev_H)
+            # the step after localisation (Round 8; RinkNet's ``landmark_after``): weak refiner
+            # peaks the chunk's homographies confirm join the stored landmarks (and, with
+            # ``refit``, the chunk is measured again with them)
+            lm_src = person if joint else landmark
+            after_cfg = getattr(lm_src, "landmark_after", None)
+            weak = getattr(lm_src, "weak_landmarks", None) if after_cfg is not None else None
+            if after_cfg is not None and weak is not None and len(weak) == len(lms) and rink is not None:
+                from tasks.homography.landmarks_after import after_chunk
+
+                lms, loc = after_chunk(lms, weak, loc, (job.width, job.height), rink, after_cfg,
+                                       prev_H=prev_H, first_has_prev=prev_gray is not None)
             prev_gray, prev_H = loc.last_gray, loc.last_H
             for idx, fh, M in zip(idxs, loc.measured, loc.interframe, strict=True):
                 i = idx - job.start
@@ -305,6 +309,13 @@ def analyze_chunk(
                     inl["names"].append(np.asarray(fh.names, dtype=object).reshape(-1))
                 if M is not None:
                     inter_H[i] = M
+        if lms is not None:
+            for idx, lm in zip(idxs, lms, strict=True):
+                lmk["frame"].append(np.full(len(lm), idx, np.int64))
+                lmk["uv"].append(lm.uv)
+                lmk["score"].append(lm.score)
+                lmk["group"].append(lm.group.astype(object))
+                lmk["name"].append(lm.name.astype(object))
         tick("localize")
         batch.clear()
 

@@ -102,6 +102,9 @@ class LandmarkPointDecodeConfig:
         geometry_cold_start: that fit may search identities without a prior (the bounded search
             of the geometry pass) when neither the geometry pass nor the previous frame's fit
             gives one.
+        weak_threshold: when set (Round 8), :meth:`LandmarkPointRefiner.refine` also keeps, per
+            frame, the refiner peaks ≥ this that are not among its points (``last_records``), for
+            the step after localisation (:mod:`tasks.homography.landmarks_after`). None: off.
     """
 
     candidate_threshold: float = 0.15
@@ -124,6 +127,7 @@ class LandmarkPointDecodeConfig:
     geometry_max_rmse_m: float = 0.3
     geometry_drop_px: float | None = None
     geometry_cold_start: bool = False
+    weak_threshold: float | None = None
 
     def group_thresholds(self) -> FloatArray:
         """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
@@ -138,7 +142,7 @@ class LandmarkPointDecodeConfig:
         for _g, t in norm:
             if not 0.0 < t < 1.0:
                 raise InvalidArgumentError("group_threshold", t, "thresholds in (0, 1)")
-        optional = tuple(n for n in ("corroborated_threshold", "geometry_threshold") if getattr(self, n) is not None)
+        optional = tuple(n for n in ("corroborated_threshold", "geometry_threshold", "weak_threshold") if getattr(self, n) is not None)
         for name in ("candidate_threshold", "threshold", *optional):
             v = getattr(self, name)
             if not 0.0 < v < 1.0:
@@ -534,6 +538,21 @@ class FrameLandmarkInput:
             raise LandmarkPointError(f"FrameLandmarkInput: stride must be >= 1, got {self.stride}")
 
 
+@dataclass(frozen=True)
+class RefinerRecord:
+    """What the refiner saw and kept of one frame (:attr:`LandmarkPointRefiner.last_records`).
+
+    Attributes:
+        first: its input points (RinkNet's, after the geometry pass).
+        unchecked: its points before the geometric check (= its output without the check).
+        weak: refiner peaks ≥ ``weak_threshold`` that are not refiner points (empty when off).
+    """
+
+    first: LandmarkDetections
+    unchecked: LandmarkDetections
+    weak: LandmarkDetections
+
+
 class LandmarkPointRefiner:
     """Runs the shipped landmark point refiner (``models/landmarks.*``) over frames.
 
@@ -571,6 +590,8 @@ class LandmarkPointRefiner:
             raise ModelError(f"landmark refiner has {n_groups} groups; expected {len(LANDMARK_GROUPS)} ({LANDMARK_GROUPS})")
         self.config = config or LandmarkPointDecodeConfig(**manifest.get("decode", {}))
         self._prev_fit_H: npt.NDArray[np.float64] | None = None  # geometry_threshold's last fit
+        #: per frame of the last :meth:`refine` call: input, unchecked points, weak peaks
+        self.last_records: list[RefinerRecord] = []
 
     def centres(self, frame_wh: tuple[int, int], inp: FrameLandmarkInput) -> npt.NDArray[np.int64]:
         """Crop centres (C, 2) of one frame from its candidates."""
@@ -641,36 +662,54 @@ class LandmarkPointRefiner:
             regs.append(rg)
         heat, off = self.predict(np.concatenate(fines), np.concatenate(ctxs))
         out = []
+        records = []
         s = 0
+        cfg = self.config
         for f, inp, rg in zip(frames, inputs, regs, strict=True):
             e = s + len(rg)
             W = f.shape[1]
-            refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, self.config, W, self.anchors(inp))
-            merged = merge_points(inp.first, refined, rg, self.config, W)
-            if self.config.geometry_threshold is not None:
-                merged = self._geometry(merged, refined, heat[s:e], off[s:e], rg, inp, (W, f.shape[0]))
+            refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, cfg, W, self.anchors(inp))
+            merged = unchecked = merge_points(inp.first, refined, rg, cfg, W)
+            # the weak peaks, decoded once at the lower of the two thresholds that need them
+            lows = [t for t in (cfg.geometry_threshold, cfg.weak_threshold) if t is not None]
+            allweak = self._weak(refined, heat[s:e], off[s:e], rg, W, min(lows)) if lows else LandmarkDetections.empty()
+            if cfg.geometry_threshold is not None:
+                merged = self._geometry(merged, allweak[np.flatnonzero(allweak.score >= cfg.geometry_threshold)], inp,
+                                        (W, f.shape[0]))
+            weak = LandmarkDetections.empty() if cfg.weak_threshold is None else \
+                allweak[np.flatnonzero(allweak.score >= cfg.weak_threshold)]
+            records.append(RefinerRecord(inp.first, unchecked, weak))
             out.append(merged)
             s = e
+        self.last_records = records
         return out
 
-    def _geometry(
-        self, merged: LandmarkDetections, refined: LandmarkDetections, heat: npt.NDArray[np.float32],
-        off: npt.NDArray[np.float32], regions: npt.NDArray[np.int64], inp: FrameLandmarkInput, image_wh: tuple[int, int],
+    def _weak(
+        self, refined: LandmarkDetections, heat: npt.NDArray[np.float32], off: npt.NDArray[np.float32],
+        regions: npt.NDArray[np.int64], image_w: int, threshold: float,
     ) -> LandmarkDetections:
-        """``merged`` after :func:`geometry_check` with the frame's weak refiner peaks."""
+        """The refiner peaks ≥ ``threshold`` of one frame that are not (within ``nms_px`` of a
+        same-group) refiner point."""
         from dataclasses import replace
 
         cfg = self.config
-        low = replace(cfg, threshold=float(cfg.geometry_threshold or 0.0), group_threshold=(), corroborated_threshold=None)
-        allp = decode_crops(heat, off, regions, self.crop, low, image_wh[0])
-        px = image_wh[0] / 1280.0
-        weak = np.ones(len(allp), bool)
-        for i in range(len(allp)):
-            same = refined.group == allp.group[i]
-            if same.any() and np.hypot(*(refined.uv[same] - allp.uv[i]).T).min() <= cfg.nms_px * px:
-                weak[i] = False
+        low = replace(cfg, threshold=threshold, group_threshold=(), corroborated_threshold=None)
+        allp = decode_crops(heat, off, regions, self.crop, low, image_w)
+        px = image_w / 1280.0
+        if not len(allp) or not len(refined):
+            return allp
+        d = np.hypot(allp.uv[:, None, 0] - refined.uv[None, :, 0], allp.uv[:, None, 1] - refined.uv[None, :, 1])
+        near = (np.asarray(allp.group)[:, None] == np.asarray(refined.group)[None, :]) & (d <= cfg.nms_px * px)
+        return allp[np.flatnonzero(~near.any(axis=1))]
+
+    def _geometry(
+        self, merged: LandmarkDetections, weak: LandmarkDetections, inp: FrameLandmarkInput, image_wh: tuple[int, int],
+    ) -> LandmarkDetections:
+        """``merged`` after :func:`geometry_check` with the frame's weak refiner peaks ``weak``
+        (≥ ``geometry_threshold``, see :meth:`_weak`)."""
+        cfg = self.config
         prior = inp.prior_H if inp.prior_H is not None else self._prev_fit_H
-        pts, H = geometry_check(merged, allp[np.flatnonzero(weak)], prior, image_wh, cfg,
+        pts, H = geometry_check(merged, weak, prior, image_wh, cfg,
                                 allow_cold_start=cfg.geometry_cold_start)
         self._prev_fit_H = H
         return pts
@@ -678,6 +717,7 @@ class LandmarkPointRefiner:
     def reset(self) -> None:
         """Forget the previous frame's camera fit (``geometry_threshold``; call between videos)."""
         self._prev_fit_H = None
+        self.last_records = []
 
     def for_video(self) -> LandmarkPointRefiner:
         """A view for one video segment: the same loaded model and config, its own

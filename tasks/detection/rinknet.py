@@ -285,7 +285,7 @@ def decode_landmarks(
 _CACHE: dict[tuple[str, str, int | None], tuple[_Runner, dict[str, Any]]] = {}
 _CACHE_LOCK = threading.Lock()
 #: id(runner) → (key of the last frames, persons, landmarks): see RinkNetDetector.detect_all
-_MEMO: dict[int, tuple[Any, list[Detections], list[LandmarkDetections]]] = {}
+_MEMO: dict[int, tuple[Any, list[Detections], list[LandmarkDetections], list[Any]]] = {}
 
 
 _STAGE_CACHE: dict[tuple[str, str, int | None], tuple[Any, dict[str, Any]]] = {}
@@ -363,12 +363,21 @@ class RinkNetDetector:
         landmark_refine: run the geometry-guided second landmark pass
             (:mod:`tasks.detection.landmark_refine`); ``landmark_refine_config`` tunes it.
         landmark_points: run the landmark point refiner (:mod:`tasks.detection.landmark_point`:
-            fine heatmaps over full-resolution crops at the landmark candidates) after it;
-            ``False`` keeps RinkNet's own landmark points.
+            fine heatmaps over full-resolution crops at the landmark candidates) after it
+            (default since Round 8); ``False`` keeps RinkNet's own landmark points.
         landmark_points_dir: folder with ``landmarks.json`` (default: ``model_dir`` when it holds
             one, else the shipped ``models/``); a missing or corrupt file raises :class:`ModelError`.
         landmark_points_config: :class:`~tasks.detection.landmark_point.LandmarkPointDecodeConfig`
             (default: the manifest's).
+        landmark_after: the step after localisation (Round 8,
+            :mod:`tasks.homography.landmarks_after`): the flows' chunk stage adds the refiner's weak
+            peaks that the chunk's homography confirms to the landmarks it stores. ``True``: its
+            default :class:`~tasks.homography.landmarks_after.AfterLocalisationConfig`; a mapping
+            of its fields or a config; None (the default) / ``False``: off; ``"default"``: on
+            exactly when ``landmark_points`` is. Needs ``landmark_points``; the refiner then keeps
+            its weak peaks (:attr:`weak_landmarks`). Opt-in: its snapping moves stored points onto
+            the chunk's fitted homography, so they are no longer independent detections, and no
+            downstream stage reads the stored landmarks (docs/benchmarks/detection.md, Round 8).
     """
 
     def __init__(
@@ -386,9 +395,10 @@ class RinkNetDetector:
         refine_config: Any = None,
         landmark_refine: bool = True,
         landmark_refine_config: LandmarkRefineConfig | None = None,
-        landmark_points: bool = False,
+        landmark_points: bool = True,
         landmark_points_dir: str | Path | None = None,
         landmark_points_config: Any = None,
+        landmark_after: Any = None,
     ) -> None:
         if backend not in BACKENDS:
             raise InvalidArgumentError("backend", backend, ", ".join(BACKENDS))
@@ -415,6 +425,8 @@ class RinkNetDetector:
         self.landmark_refine_enabled = bool(landmark_refine)
         self._lm_prev_H: npt.NDArray[np.float64] | None = None
         self._lm_misses = 0  # frames since the last fit (cold starts are rationed after one)
+        #: per frame of the last detect_all (landmark point refiner on): its RefinerRecord
+        self.last_refiner_records: list[Any] = []
         # landmark point refiner (tasks.detection.landmark_point): fine heatmaps over
         # full-resolution crops at the landmark candidates; files as the person refiner's
         self.landmark_points: Any = None
@@ -427,6 +439,23 @@ class RinkNetDetector:
             self.landmark_points = LandmarkPointRefiner(
                 landmark_points_dir, num_threads=num_threads, config=landmark_points_config
             )
+        self.landmark_after: Any = None
+        if landmark_after == "default":  # on with the refiner, off without it
+            landmark_after = True if self.landmark_points is not None else None
+        if landmark_after is not None and landmark_after is not False:
+            from dataclasses import replace as _replace
+
+            from tasks.homography.landmarks_after import AfterLocalisationConfig
+
+            if self.landmark_points is None:
+                raise InvalidArgumentError("landmark_after", landmark_after, "None or False without landmark_points")
+            after = AfterLocalisationConfig() if landmark_after is True else (
+                landmark_after if isinstance(landmark_after, AfterLocalisationConfig)
+                else AfterLocalisationConfig(**dict(landmark_after)))
+            self.landmark_after = after
+            lpc = self.landmark_points.config
+            if lpc.weak_threshold is None or lpc.weak_threshold > after.min_score:
+                self.landmark_points.config = _replace(lpc, weak_threshold=after.min_score)
         # second stage (tasks.detection.refine): re-classify / tighten each person box from a
         # full-resolution crop; its files come from refiner_dir, else model_dir when that holds
         # a refiner.json, else the shipped models/
@@ -468,12 +497,23 @@ class RinkNetDetector:
         )
         memo = _MEMO.get(id(self.runner))
         if memo is not None and memo[0] == key:
+            self.last_refiner_records = list(memo[3])
             return list(memo[1]), list(memo[2])
+        self.last_refiner_records = []
         persons, lms = self._run(frames)
         if self.refiner is not None:
             persons = self.refiner.refine(frames, persons)
-        _MEMO[id(self.runner)] = (key, persons, lms)
+        _MEMO[id(self.runner)] = (key, persons, lms, list(self.last_refiner_records))
         return list(persons), list(lms)
+
+    @property
+    def weak_landmarks(self) -> list[LandmarkDetections] | None:
+        """Per frame of the last :meth:`detect_all`: the landmark point refiner's peaks below its
+        threshold but ≥ its ``weak_threshold`` (None when the refiner or ``weak_threshold`` is
+        off) — the candidates of :func:`tasks.homography.landmarks_after.add_landmarks_after`."""
+        if self.landmark_points is None or self.landmark_points.config.weak_threshold is None:
+            return None
+        return [r.weak for r in self.last_refiner_records]
 
     def _run(self, frames: list[Frame]) -> tuple[list[Detections], list[LandmarkDetections]]:
         persons: list[Detections] = []
@@ -502,6 +542,7 @@ class RinkNetDetector:
                             self._lm_prev_H if located_j is not None else None))
                 if lp_inputs:  # one batched refiner call for the chunk's full-scale landmarks
                     refined = self.landmark_points.refine(chunk, lp_inputs)
+                    self.last_refiner_records += self.landmark_points.last_records
                     rows = [(p, r, s) for (p, _l, s), r in zip(rows, refined, strict=True)]
                 per_scale.append(rows)
             for j in range(len(chunk)):
@@ -567,6 +608,7 @@ class RinkNetDetector:
             view.landmark_points = self.landmark_points.for_video()
         view._lm_prev_H = None
         view._lm_misses = 0
+        view.last_refiner_records = []
         return view
 
     def detect(self, frames: Sequence[Frame]) -> list[Detections]:
@@ -618,6 +660,16 @@ def _merge_scales(
 
 class RinkNetLandmarkDetector:
     """The landmark half of :class:`RinkNetDetector` (same arguments; shares the loaded model)."""
+
+    @property
+    def landmark_after(self) -> Any:
+        """The shared detector's step after localisation (see :class:`RinkNetDetector`)."""
+        return self.shared.landmark_after
+
+    @property
+    def weak_landmarks(self) -> list[LandmarkDetections] | None:
+        """See :attr:`RinkNetDetector.weak_landmarks`."""
+        return self.shared.weak_landmarks
 
     def __init__(self, shared: RinkNetDetector | None = None, **kwargs: Any) -> None:
         self.shared = shared or RinkNetDetector(**kwargs)

@@ -6,7 +6,7 @@ the registration (so zoomed-in frames with few landmarks keep their identities).
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -32,12 +32,17 @@ class ChunkLocalisation:
         interframe: (F,) image i−1 → image i; entry 0 relates to ``prev_gray`` (None without it).
         last_gray: the chunk's last frame (pass it as ``prev_gray`` to the next chunk).
         last_H: the latest image→rink homography known at the end (measured or carried), or None.
+        prior: (F,) the homography each frame was measured with: the latest known one carried
+            through the registrations up to that frame (None where none was known).
+        prior_age: (F,) registrations since that carried homography was measured (0 without one).
     """
 
     measured: list[FrameHomography]
     interframe: list[FloatArray | None]
     last_gray: npt.NDArray[np.uint8] | None
     last_H: FloatArray | None
+    prior: list[FloatArray | None] = field(default_factory=list)
+    prior_age: list[int] = field(default_factory=list)
 
 
 def localize_chunk(
@@ -119,15 +124,50 @@ def localize_chunk(
     Hp = None if prev_H is None else np.asarray(prev_H, dtype=np.float64)
     args = (landmarks, inter, rink, image_wh, Hp, first_has_prev, measure_config, max_carry_frames, cold_start_every)
     loo = (loo_max_inliers, loo_px, loo_groups)
-    measured, carried = _measure_pass(*args, prior, None, *loo)
+    measured, carried, priors = _measure_pass(*args, prior, None, *loo)
     centre = _shared_centre(measured, image_wh, measure_config, retry_below) if shared_centre else None
     if centre is not None:
         # a second pass with the camera position the chunk's measurements triangulate: zoomed-in
         # views then need 3 landmarks and are no longer ambiguous (which end-zone circle?)
-        measured2, carried2 = _measure_pass(*args, prior, centre, *loo)
+        measured2, carried2, priors2 = _measure_pass(*args, prior, centre, *loo)
         if sum(m.H is not None for m in measured2) >= sum(m.H is not None for m in measured):
-            measured, carried = measured2, carried2
-    return ChunkLocalisation(measured, inter, last_gray, carried)
+            measured, carried, priors = measured2, carried2, priors2
+    return ChunkLocalisation(measured, inter, last_gray, carried, [p for p, _ in priors], [a for _, a in priors])
+
+
+def measure_chunk(
+    landmarks: Sequence[LandmarkDetections],
+    interframe: Sequence[FloatArray | None],
+    rink: RinkTemplate = NHL,
+    *,
+    image_wh: tuple[int, int],
+    prev_H: npt.ArrayLike | None = None,
+    first_has_prev: bool = False,
+    prior: CameraPrior = CameraPrior(),
+    measure_config: MeasureConfig = MeasureConfig(),
+    max_carry_frames: int = 300,
+    cold_start_every: int = 15,
+    shared_centre: bool = False,
+    retry_below: float = 0.9,
+) -> ChunkLocalisation:
+    """The measurement half of :func:`localize_chunk` with registrations already known
+    (``interframe`` (F,) as a previous :class:`ChunkLocalisation` holds them): measure every
+    frame again, e.g. after landmarks were added (:mod:`tasks.homography.landmarks_after`).
+    ``first_has_prev``: ``interframe[0]`` relates to the frame before the chunk (whose
+    homography is ``prev_H``); ``shared_centre`` / ``retry_below``: as ``localize_chunk``'s.
+    ``last_gray`` of the result is None."""
+    if len(interframe) != len(landmarks):
+        raise LocalisationError(f"measure_chunk: {len(interframe)} registrations but {len(landmarks)} landmark lists")
+    Hp = None if prev_H is None else np.asarray(prev_H, dtype=np.float64)
+    inter = list(interframe)
+    args = (landmarks, inter, rink, image_wh, Hp, first_has_prev, measure_config, max_carry_frames, cold_start_every)
+    measured, carried, priors = _measure_pass(*args, prior, None)
+    centre = _shared_centre(measured, image_wh, measure_config, retry_below) if shared_centre else None
+    if centre is not None:  # as localize_chunk's shared_centre
+        measured2, carried2, priors2 = _measure_pass(*args, prior, centre)
+        if sum(m.H is not None for m in measured2) >= sum(m.H is not None for m in measured):
+            measured, carried, priors = measured2, carried2, priors2
+    return ChunkLocalisation(measured, inter, None, carried, [p for p, _ in priors], [a for _, a in priors])
 
 
 def _gray(g: npt.NDArray[np.generic]) -> npt.NDArray[np.uint8]:
@@ -141,9 +181,11 @@ def _measure_pass(
     image_wh: tuple[int, int], prev_H: FloatArray | None, first_has_prev: bool, measure_config: MeasureConfig,
     max_carry_frames: int, cold_start_every: int, prior: CameraPrior, centre: FloatArray | None,
     loo_max_inliers: int = 0, loo_px: float = 6.0, loo_groups: tuple[str, ...] = (),
-) -> tuple[list[FrameHomography], FloatArray | None]:
-    """Measure every frame, carrying the latest homography through the registrations."""
+) -> tuple[list[FrameHomography], FloatArray | None, list[tuple[FloatArray | None, int]]]:
+    """Measure every frame, carrying the latest homography through the registrations.
+    Also returns each frame's carried prior and its age."""
     measured: list[FrameHomography] = []
+    priors: list[tuple[FloatArray | None, int]] = []
     carried = prev_H
     age = 0
     for i, lm in enumerate(landmarks):
@@ -159,6 +201,7 @@ def _measure_pass(
             carried, age = None, 0
         # with a carried prior, retry the (costly) cold start only now and then
         cold = carried is None or age % cold_start_every == 0
+        priors.append((carried, age if carried is not None else 0))
         res = measure_frame(
             lm, rink, carried, image_wh=image_wh, prior=prior, config=measure_config, allow_cold_start=cold,
             camera_centre_m=centre,
@@ -168,7 +211,7 @@ def _measure_pass(
         measured.append(res)
         if res.H is not None:
             carried, age = res.H, 0
-    return measured, carried
+    return measured, carried, priors
 
 
 def leave_one_out(

@@ -118,8 +118,8 @@ def test_one_model_for_persons_and_landmarks_runs_one_forward_pass_per_batch(tmp
 
 
 def test_the_landmark_point_refiner_is_switched_on_from_the_pipeline_config(tmp_path: Path) -> None:
-    """``{landmark_points: true}`` in both option mappings (as the README says) gives one shared
-    RinkNet with the shipped landmark point refiner loaded; the default config gives none."""
+    """The default config (Round 8) gives one shared RinkNet with the shipped landmark point
+    refiner loaded; ``{landmark_points: false}`` in both option mappings gives none."""
     from tasks.detection.landmark_point import LANDMARK_POINT_MANIFEST
     from tasks.detection.rinknet import MODELS_DIR
 
@@ -127,7 +127,7 @@ def test_the_landmark_point_refiner_is_switched_on_from_the_pipeline_config(tmp_
         pytest.skip("models/landmarks.json is not shipped")
     video = encode_clip(tmp_path / "g.mp4", 6)
     job = _jobs(video, 10)[0]
-    for opts, on in (({}, False), ({"landmark_points": True}, True)):
+    for opts, on in (({"landmark_points": False}, False), ({}, True)):
         cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=10, batch_frames=6, detector_options=opts, landmark_options=opts))
         stages._DETECTORS.clear()
         path = stages.analyze_chunk(job, cfg, ChunkCache(tmp_path / f"cache{on}"))
@@ -135,6 +135,32 @@ def test_the_landmark_point_refiner_is_switched_on_from_the_pipeline_config(tmp_
         assert (det.landmark_points is not None) is on
         assert "landmark_detection" in stages.load_chunks([path])["stages"].tolist()
     stages._DETECTORS.clear()
+
+
+def test_the_step_after_localisation_adds_landmarks_to_the_chunk_and_keeps_its_homographies(tmp_path: Path) -> None:
+    """``landmark_after`` (Round 8) in the landmark options: the chunk stores the refiner's
+    points plus the weak peaks its homographies confirm (snapping off: points are only added);
+    without ``refit`` the homographies are those of the run without the step."""
+    from tasks.detection.landmark_point import LANDMARK_POINT_MANIFEST
+    from tasks.detection.rinknet import MODELS_DIR
+
+    if not (MODELS_DIR / LANDMARK_POINT_MANIFEST).is_file():
+        pytest.skip("models/landmarks.json is not shipped")
+    video = encode_clip(tmp_path / "g.mp4", 6)
+    job = _jobs(video, 10)[0]
+    out = {}
+    for name, opts in (("plain", {"landmark_points": True}), ("after", {"landmark_points": True, "landmark_after": {"min_score": 0.1, "snap_px": None}})):
+        cfg = PipelineConfig(chunk=ChunkConfig(chunk_s=10, batch_frames=3, detector_options=opts, landmark_options=opts))
+        stages._DETECTORS.clear()
+        out[name] = stages.load_chunks([stages.analyze_chunk(job, cfg, ChunkCache(tmp_path / name))])
+    stages._DETECTORS.clear()
+    a, b = out["plain"], out["after"]
+    np.testing.assert_array_equal(np.isnan(a["hm_H"]), np.isnan(b["hm_H"]))
+    np.testing.assert_allclose(a["hm_H"][~np.isnan(a["hm_H"])], b["hm_H"][~np.isnan(b["hm_H"])])
+    for f in np.unique(a["frame"]):
+        pa = {tuple(np.round(u, 3)) for u in a["lm_uv"][a["lm_frame"] == f]}
+        pb = {tuple(np.round(u, 3)) for u in b["lm_uv"][b["lm_frame"] == f]}
+        assert pa <= pb  # the step only adds points
 
 
 def test_each_chunk_gets_its_own_landmark_state_on_the_shared_detector() -> None:

@@ -257,10 +257,56 @@ def test_the_detector_with_the_refiner_returns_valid_points_on_a_rendered_frame(
     assert (lms.name == "").all() and set(lms.group) <= set(LANDMARK_GROUPS)
 
 
-def test_the_refiner_is_off_by_default_so_the_detector_needs_no_landmark_model() -> None:
+def test_the_refiner_keeps_its_weak_peaks_for_the_step_after_localisation() -> None:
+    from tasks.detection.rinknet import RinkNetDetector
+    from tasks.synth.clip import PreparedClip
+    from tasks.synth.config import randomize
+
+    cfg = randomize(11, scenario="game", n_frames=4, camera="fixed", width=640, height=360)
+    clip = PreparedClip(cfg)
+    imgs = [clip.render(k, cfg.jpeg_quality)[0] for k in (0, 2)]
+    det = RinkNetDetector(refine=False, landmark_points=False)
+    assert det.weak_landmarks is None
+    det.landmark_points = LandmarkPointRefiner(net=_tiny_net(), config=LandmarkPointDecodeConfig(weak_threshold=0.01, max_crops=6))
+    lms = det.detect_landmarks(imgs)
+    weak = det.weak_landmarks
+    assert weak is not None and len(weak) == 2 and len(det.last_refiner_records) == 2
+    for w, lm, rec in zip(weak, lms, det.last_refiner_records, strict=True):
+        assert ((w.score >= 0.01) & (w.score < det.landmark_points.config.threshold)).all()
+        assert set(w.group) <= set(LANDMARK_GROUPS)
+        assert len(rec.unchecked) == len(lm)  # no geometric check: the output is the unchecked set
+    # a second detector on the same frames (the pipeline's landmark half) hits the memo: same peaks
+    view = det.for_video()
+    assert view.last_refiner_records == []
+    view.detect_landmarks(imgs)
+    assert [len(w) for w in view.weak_landmarks or []] == [len(w) for w in weak]
+
+
+def test_the_step_after_localisation_needs_the_refiner_and_sets_its_weak_threshold() -> None:
     from tasks.detection.rinknet import RinkNetDetector
 
-    assert RinkNetDetector(refine=False).landmark_points is None
+    with pytest.raises(InvalidArgumentError, match="landmark_after"):
+        RinkNetDetector(refine=False, landmark_points=False, landmark_after=True)
+    if not (TRAINED_DIR / LANDMARK_POINT_MANIFEST).is_file():
+        pytest.skip("no trained landmark point refiner")
+    det = RinkNetDetector(refine=False, landmark_points=True, landmark_points_dir=TRAINED_DIR,
+                          landmark_after={"min_score": 0.12, "px": 2.5})
+    assert det.landmark_after.px == 2.5 and det.landmark_points.config.weak_threshold == 0.12
+
+
+def test_the_refiner_with_its_check_is_on_by_default_and_the_step_after_localisation_is_opt_in() -> None:
+    from tasks.detection.rinknet import RinkNetDetector
+
+    off = RinkNetDetector(refine=False, landmark_points=False)
+    assert off.landmark_points is None and off.landmark_after is None and off.weak_landmarks is None
+    if not (TRAINED_DIR / LANDMARK_POINT_MANIFEST).is_file():
+        pytest.skip("no trained landmark point refiner")
+    on = RinkNetDetector(refine=False)  # Round 8: refiner + geometric check; the step is opt-in
+    assert on.landmark_points is not None and on.landmark_after is None
+    assert on.landmark_points.config.geometry_threshold == 0.1
+    both = RinkNetDetector(refine=False, landmark_after="default")
+    assert both.landmark_after is not None and both.landmark_points is not None
+    assert both.landmark_points.config.weak_threshold == 0.1
 
 
 #: a trained landmark point refiner: models/ when it holds one, or the folder named by
