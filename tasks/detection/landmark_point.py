@@ -381,6 +381,23 @@ def merge_points(
     return LandmarkDetections(uv[order], sc[order], gr[order])
 
 
+def nearest_first_matches(d: npt.NDArray[np.float64], radius: float) -> tuple[npt.NDArray[np.bool_], list[int]]:
+    """Greedy one-to-one matching on an (R, C) distance matrix: pairs within ``radius`` are
+    taken nearest first, each row and each column at most once. Returns the (R,) mask of
+    matched rows and the matched columns in the order they were taken."""
+    a, b = np.nonzero(d <= radius)
+    rows = np.zeros(d.shape[0], bool)
+    used: list[int] = []
+    seen: set[int] = set()
+    for j in np.argsort(d[a, b], kind="stable"):
+        if rows[a[j]] or int(b[j]) in seen:
+            continue
+        seen.add(int(b[j]))
+        used.append(int(b[j]))
+        rows[a[j]] = True
+    return rows, used
+
+
 def geometry_check(
     merged: LandmarkDetections,
     weak: LandmarkDetections,
@@ -436,13 +453,7 @@ def geometry_check(
             taken = np.zeros(len(puv), bool)
         dw = np.hypot(weak.uv[:, None, 0] - puv[None, :, 0], weak.uv[:, None, 1] - puv[None, :, 1])
         dw = np.where((np.asarray(weak.group)[:, None] == pgr[None, :]) & ~taken[None, :], dw, np.inf)
-        a, b = np.nonzero(dw <= config.geometry_px * px)
-        used: set[int] = set()
-        for j in np.argsort(dw[a, b], kind="stable"):
-            if add[a[j]] or int(b[j]) in used:
-                continue
-            used.add(int(b[j]))
-            add[a[j]] = True
+        add, _ = nearest_first_matches(dw, config.geometry_px * px)
     w = weak[np.flatnonzero(add)]
     uv_all = np.concatenate([base.uv, w.uv]).astype(np.float32)
     sc = np.concatenate([base.score, w.score]).astype(np.float32)

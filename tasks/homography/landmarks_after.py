@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from tasks.detection.landmark_point import nearest_first_matches
 from tasks.detection.types import LandmarkDetections
 from tasks.errors import InvalidArgumentError
 from tasks.homography.chunk import ChunkLocalisation, measure_chunk
@@ -193,14 +194,7 @@ def add_landmarks_after(
     taken: npt.NDArray[np.bool_] = np.asarray((_dist(base, puv, pgr) <= config.merge_px * s).any(axis=0), bool) \
         if len(base) else np.zeros(len(puv), bool)
     dw = np.where(~taken[None, :], _dist(w, puv, pgr), np.inf)
-    a, b = np.nonzero(dw <= config.px * s)
-    add = np.zeros(len(w), bool)
-    used: set[int] = set()
-    for j in np.argsort(dw[a, b], kind="stable"):
-        if add[a[j]] or int(b[j]) in used:
-            continue
-        used.add(int(b[j]))
-        add[a[j]] = True
+    add, used = nearest_first_matches(dw, config.px * s)
     if not add.any():
         return base if base is landmarks else _sorted(base)
     if config.replace_px is not None and len(base):

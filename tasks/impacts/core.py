@@ -701,6 +701,24 @@ def player_contact_candidates(
     return sorted(out, key=lambda r: (r[0], str(r[2]), str(r[3])))
 
 
+def _stop_pairs(m: pd.DataFrame, v: pd.DataFrame, gap: int, last_frame: int, opposing_only: bool) -> pd.DataFrame:
+    """Rows of ``m`` (sorted by track and frame) where a track stops — its next row is more
+    than ``gap`` frames later or there is none, and the stop is not within ``gap`` frames of
+    ``last_frame`` — each paired with every other track's row of ``v`` at that frame (columns
+    suffixed ``_a`` / ``_b``; only opposing light/dark teams with ``opposing_only``)."""
+    fr = m["frame"].to_numpy(dtype=np.int64)
+    tid = m["track_id"].to_numpy()
+    same_next = np.r_[tid[1:] == tid[:-1], False]
+    nxt = np.r_[fr[1:], np.iinfo(np.int64).max]
+    stops = m[(~same_next | (nxt - fr > gap)) & (fr < last_frame - gap)]
+    pairs = stops.merge(v, on="frame", suffixes=("_a", "_b"))
+    pairs = pairs[pairs["track_id_a"] != pairs["track_id_b"]]
+    if opposing_only:
+        pairs = pairs[(pairs["team_a"] != pairs["team_b"]) & pairs["team_a"].isin(["light", "dark"])
+                      & pairs["team_b"].isin(["light", "dark"])]
+    return pairs
+
+
 def disappearance_candidates(
     velocities: pd.DataFrame, meta: pd.DataFrame, cfg: ImpactConfig, boxes: pd.DataFrame | None = None,
 ) -> list[tuple[int, int, Any, Any]]:
@@ -725,19 +743,7 @@ def disappearance_candidates(
     v = v.sort_values(["track_id", "frame"]).reset_index(drop=True)
     last_frame = int(v["frame"].max())
     m = v[~v["interpolated"].fillna(False).astype(bool)] if "interpolated" in v.columns else v
-    fr = m["frame"].to_numpy(dtype=np.int64)
-    tid = m["track_id"].to_numpy()
-    same_next = np.r_[tid[1:] == tid[:-1], False]
-    nxt = np.r_[fr[1:], np.iinfo(np.int64).max]
-    stop = (~same_next | (nxt - fr > cfg.merge_gap_frames + 1)) & (fr < last_frame - cfg.merge_gap_frames - 1)
-    stops = m[stop]
-    if len(stops) == 0:
-        return []
-    pairs = stops.merge(v, on="frame", suffixes=("_a", "_b"))
-    pairs = pairs[pairs["track_id_a"] != pairs["track_id_b"]]
-    if cfg.opposing_only:
-        pairs = pairs[(pairs["team_a"] != pairs["team_b"]) & pairs["team_a"].isin(["light", "dark"])
-                      & pairs["team_b"].isin(["light", "dark"])]
+    pairs = _stop_pairs(m, v, cfg.merge_gap_frames + 1, last_frame, cfg.opposing_only)
     if len(pairs) == 0:
         return []
     d, closing = _pair_geometry(pairs)
@@ -784,19 +790,7 @@ def merge_contact_candidates(
         return []
     last_frame = int(v["frame"].max())
     gap = cfg.merge_gap_frames + 1
-    fr = v["frame"].to_numpy(dtype=np.int64)
-    tid = v["track_id"].to_numpy()
-    same_next = np.r_[tid[1:] == tid[:-1], False]
-    nxt = np.r_[fr[1:], np.iinfo(np.int64).max]
-    stop = (~same_next | (nxt - fr > gap)) & (fr < last_frame - gap)
-    stops = v[stop]
-    if len(stops) == 0:
-        return []
-    pairs = stops.merge(v, on="frame", suffixes=("_a", "_b"))
-    pairs = pairs[pairs["track_id_a"] != pairs["track_id_b"]]
-    if cfg.opposing_only:
-        pairs = pairs[(pairs["team_a"] != pairs["team_b"]) & pairs["team_a"].isin(["light", "dark"])
-                      & pairs["team_b"].isin(["light", "dark"])]
+    pairs = _stop_pairs(v, v, gap, last_frame, cfg.opposing_only)
     if len(pairs) == 0:
         return []
     # the opponent goes on after the stop (else both were lost, e.g. the camera turned away)
