@@ -51,20 +51,30 @@ def _render(out: Path, seconds: float, size: tuple[int, int], seed: int, camera:
     return video
 
 
-def _config(detector: str, chunk_s: float) -> Any:
+def _config(detector: str, chunk_s: float, options: dict[str, Any] | None = None) -> Any:
+    """The pipeline config of a run; ``options`` (e.g. ``{"landmark_points": false}``, the
+    round-7 detector) go to both the person and the landmark detector's options."""
     from tasks.config import ChunkConfig, PipelineConfig
 
-    opts = {"truth": "{truth_dir}"} if detector == "truth_replay" else {}
-    return PipelineConfig(chunk=ChunkConfig(chunk_s=chunk_s, detector=detector, detector_options=opts,
-                                            landmark_detector=detector, landmark_options=opts))
+    opts: dict[str, Any] = {"truth": "{truth_dir}"} if detector == "truth_replay" else {}
+    opts.update(options or {})
+    return PipelineConfig(chunk=ChunkConfig(chunk_s=chunk_s, detector=detector, detector_options=dict(opts),
+                                            landmark_detector=detector, landmark_options=dict(opts)))
+
+
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and its threads so far."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def stage_timings(video: Path, detector: str, chunk_s: float) -> dict[str, Any]:
-    """Decode alone, then every stage as a plain function (sequential chunks)."""
+def stage_timings(video: Path, detector: str, chunk_s: float, options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Decode alone, then every stage as a plain function (sequential chunks); wall and CPU
+    seconds (CPU: this process, all threads — steadier than wall time on a shared machine)."""
     import cv2
     import numpy as np
     import pandas as pd
@@ -79,9 +89,9 @@ def stage_timings(video: Path, detector: str, chunk_s: float) -> dict[str, Any]:
     info = probe_video(video)
     fp = fingerprint_video(video, info.n_frames)
     F = info.n_frames
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     n = sum(1 for _ in read_frames(video, FrameRange(0, F)))
-    decode_s = time.perf_counter() - t0
+    decode_s, decode_cpu_s = time.perf_counter() - t0, _cpu_s() - c0
     assert n == F
     t0 = time.perf_counter()
     cap = cv2.VideoCapture(str(video))
@@ -89,7 +99,7 @@ def stage_timings(video: Path, detector: str, chunk_s: float) -> dict[str, Any]:
         pass
     cv2_decode_s = time.perf_counter() - t0
 
-    cfg = _config(detector, chunk_s)
+    cfg = _config(detector, chunk_s, options)
     tmp = Path(tempfile.mkdtemp(prefix="bench-pipeline-"))
     try:
         cache = ChunkCache(tmp / "cache")
@@ -99,11 +109,11 @@ def stage_timings(video: Path, detector: str, chunk_s: float) -> dict[str, Any]:
         stages.analyze_chunk(warm, cfg, ChunkCache(tmp / "warm"))
         timings: dict[str, float] = {}
         paths = []
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         for i, c in enumerate(plan_chunks(F, info.fps, chunk_s)):
             job = stages.ChunkJob("g", str(video), fp, c.start, c.stop, i, info.width, info.height, "nhl", truth)
             paths.append(stages.analyze_chunk(job, cfg, cache, timings))
-        chunk_s_total = time.perf_counter() - t0
+        chunk_s_total, chunk_cpu_s = time.perf_counter() - t0, _cpu_s() - c0
         out: dict[str, float] = {f"chunk.{k}": v for k, v in timings.items()}
         arrays = stages.load_chunks(paths)
         fns = {s: stages.resolve_stage(s) for s in ("stabilize", "track_game", "estimate_velocities", "find_impacts")}
@@ -150,6 +160,9 @@ def stage_timings(video: Path, detector: str, chunk_s: float) -> dict[str, Any]:
         "stage_s": out,
         "stage_fps": {k: F / v for k, v in out.items() if v > 0},
         "chunk_stage_s": chunk_s_total,
+        "decode_cpu_s": decode_cpu_s,
+        "chunk_stage_cpu_s": chunk_cpu_s,
+        "chunk_stage_cpu_over_decode_cpu": chunk_cpu_s / decode_cpu_s,
         "total_s": total,
         "end_to_end_fps_plain": F / total,
         "total_over_decode": total / decode_s,
@@ -160,7 +173,8 @@ def stage_timings(video: Path, detector: str, chunk_s: float) -> dict[str, Any]:
     }
 
 
-def flow_game(video: Path, detector: str, chunk_s: float, workers: int) -> dict[str, Any]:
+def flow_game(video: Path, detector: str, chunk_s: float, workers: int,
+              options: dict[str, Any] | None = None) -> dict[str, Any]:
     """``process-game`` through Prefect on the benchmark video (fresh warehouse)."""
     import yaml
 
@@ -169,7 +183,7 @@ def flow_game(video: Path, detector: str, chunk_s: float, workers: int) -> dict[
     wh = Path(tempfile.mkdtemp(prefix="bench-flow-"))
     try:
         cfg_path = wh / "config.yaml"
-        cfg_path.write_text(yaml.safe_dump(_config(detector, chunk_s).to_dict()))
+        cfg_path.write_text(yaml.safe_dump(_config(detector, chunk_s, options).to_dict()))
         t0 = time.perf_counter()
         report = ingest_season(str(video), season="bench", warehouse_dir=str(wh), config_path=str(cfg_path),
                                workers=workers)
@@ -181,7 +195,8 @@ def flow_game(video: Path, detector: str, chunk_s: float, workers: int) -> dict[
         shutil.rmtree(wh, ignore_errors=True)
 
 
-def season_scaling(folder: Path, detector: str, chunk_s: float, only: set[str] | None = None) -> dict[str, Any]:
+def season_scaling(folder: Path, detector: str, chunk_s: float, only: set[str] | None = None,
+                   options: dict[str, Any] | None = None) -> dict[str, Any]:
     import yaml
 
     from flows.season import ingest_season
@@ -197,7 +212,7 @@ def season_scaling(folder: Path, detector: str, chunk_s: float, only: set[str] |
         wh = Path(tempfile.mkdtemp(prefix=f"bench-season-{label}-"))
         try:
             cfg_path = wh / "config.yaml"
-            cfg_path.write_text(yaml.safe_dump(_config(detector, chunk_s).to_dict()))
+            cfg_path.write_text(yaml.safe_dump(_config(detector, chunk_s, options).to_dict()))
             t0 = time.perf_counter()
             report = ingest_season(str(folder), season="bench", warehouse_dir=str(wh), config_path=str(cfg_path), **kw)
             out[label] = {"wall_s": time.perf_counter() - t0, "games": len(report.processed),
@@ -217,6 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the benchmark game (s)")
     ap.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT")
     ap.add_argument("--detector", default="default", help="detector backend (default | truth_replay)")
+    ap.add_argument("--detector-options", type=json.loads, default=None,
+                    help='JSON object merged into the person and landmark detector options, e.g. '
+                         '\'{"landmark_points": false}\' (the round-7 detector, refiner off)')
     ap.add_argument("--chunk-s", type=float, default=10.0, help="chunk length (s)")
     ap.add_argument("--workers", type=int, default=2, help="chunk threads for the Prefect game run")
     ap.add_argument("--season-games", type=int, default=4)
@@ -236,20 +254,22 @@ def main(argv: list[str] | None = None) -> int:
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     args.out.mkdir(parents=True, exist_ok=True)
     video = _render(args.out / f"game_{args.seconds:g}s_{size[0]}x{size[1]}", args.seconds, size, seed=60)
-    result: dict[str, Any] = {"video": str(video), "detector": args.detector, "cpu_count": os.cpu_count(),
+    result: dict[str, Any] = {"video": str(video), "detector": args.detector,
+                              "detector_options": args.detector_options, "cpu_count": os.cpu_count(),
                               "load_avg_start": os.getloadavg()}
     if "stages" not in skip:
-        result["stages"] = stage_timings(video, args.detector, args.chunk_s)
+        result["stages"] = stage_timings(video, args.detector, args.chunk_s, args.detector_options)
         print(json.dumps(result["stages"], indent=1), file=sys.stderr)
     if "flow" not in skip:
-        result["flow"] = flow_game(video, args.detector, args.chunk_s, args.workers)
+        result["flow"] = flow_game(video, args.detector, args.chunk_s, args.workers, args.detector_options)
         print(json.dumps(result["flow"], indent=1), file=sys.stderr)
     if "season" not in skip:
         season_dir = args.out / f"season_{args.season_games}x{args.season_seconds:g}s_{size[0]}x{size[1]}"
         for g in range(args.season_games):
             _render(season_dir, args.season_seconds, size, seed=200 + g)
         result["season"] = season_scaling(season_dir, args.detector, min(args.chunk_s, args.season_seconds / 2),
-                                          {r.strip() for r in args.runners.split(",") if r.strip()})
+                                          {r.strip() for r in args.runners.split(",") if r.strip()},
+                                          args.detector_options)
     result["peak_rss_mb"] = _peak_rss_mb()
     result["load_avg_end"] = os.getloadavg()
     text = json.dumps(result, indent=1)
