@@ -45,7 +45,9 @@ def clip_rows(video: Path, track_kw: dict, reid: bool = False) -> pd.DataFrame:
         from benchmarks.identity_sources import reid_track_kw
 
         track_kw = {**track_kw, **reid_track_kw(d, arrays)}
-    tracks, _, _ = vp._track_from_chunks(arrays, tuple(meta["image_wh"]), float(meta.get("fps", 30.0)), **track_kw)
+    wh = (int(meta["image_wh"][0]), int(meta["image_wh"][1]))
+    # image_wh is read only by the tracker's stature terms (round 9; off by default)
+    tracks, _, _ = vp._track_from_chunks(arrays, wh, float(meta.get("fps", 30.0)), **{"image_wh": wh, **track_kw})
     return score_rows(video, tracks)
 
 

@@ -126,3 +126,95 @@ def _reid_tag() -> str:
 
 
 retrack_reid.cache_tag = _reid_tag  # type: ignore[attr-defined]
+
+
+# --- round 9: stature (tasks/tracking/stature.py) in the online re-association -----------------
+
+def stature_config() -> Any:
+    """:class:`~tasks.tracking.tracker.TrackerConfig` with the ``RINKFLOW_STATURE`` overrides
+    (``name=value`` pairs joined by commas, e.g. ``stature_gate_m=0.15,stature_min_gap=5``;
+    empty: the default config, stature off)."""
+    from tasks.tracking.tracker import TrackerConfig
+
+    spec = os.environ.get("RINKFLOW_STATURE", "").strip()
+    types = {f.name: str(f.type) for f in dataclasses.fields(TrackerConfig)}
+    kw: dict[str, Any] = {}
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        k, _, v = part.partition("=")
+        k = k.strip()
+        kw[k] = int(v) if types.get(k) == "int" else float(v)
+    return TrackerConfig(**kw)
+
+
+def stature_kw() -> dict[str, Any]:
+    """track_game keywords of the stature arm (``benchmarks/identity_diagnose.py --kw``, which
+    passes each clip's ``image_wh``)."""
+    return {"config": stature_config()}
+
+
+def retrack_stature(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                    detector: str = "default") -> ClipInput:
+    """:func:`retrack_source` with ``track_game(..., config=stature_config(), image_wh=…)``."""
+    import json
+
+    from benchmarks import velocity_pipeline as vp
+
+    if video is None:
+        raise vp.PipelineSourceError("video: expected the clip's mp4 path (run with --video), got None")
+    d = vp._latest_chunks(Path(video), detector)
+    if d is None:
+        raise vp.PipelineSourceError(f"no chain entry with chunks.npz for {Path(video).stem}")
+    meta = json.loads((d / "meta.json").read_text())
+    with np.load(d / "chunks.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    wh = (int(meta["image_wh"][0]), int(meta["image_wh"][1]))
+    tracks, H, rmse = vp._track_from_chunks(arrays, wh, float(meta.get("fps", 30.0)), config=stature_config(),
+                                            image_wh=wh)
+    return vp._identify(truth_dir, tracks, H, rmse, wh)
+
+
+def _stature_tag() -> str:
+    """retrack_tag plus the RINKFLOW_STATURE settings."""
+    import hashlib
+
+    return retrack_tag() + "s" + hashlib.sha256(os.environ.get("RINKFLOW_STATURE", "").encode()).hexdigest()[:8]
+
+
+retrack_stature.cache_tag = _stature_tag  # type: ignore[attr-defined]
+
+
+def split_config() -> Any:
+    """:class:`~tasks.tracking.splitting.SplitConfig` with the ``RINKFLOW_SPLIT`` overrides
+    (``name=value`` pairs joined by commas, e.g. ``gap_cut_frames=5,gap_cut_near_m=2``; empty:
+    the default)."""
+    from tasks.tracking.splitting import SplitConfig
+
+    spec = os.environ.get("RINKFLOW_SPLIT", "").strip()
+    types = {f.name: str(f.type) for f in dataclasses.fields(SplitConfig)}
+    kw: dict[str, Any] = {}
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        k, _, v = part.partition("=")
+        k = k.strip()
+        kw[k] = int(v) if types.get(k) == "int" else float(v)
+    return SplitConfig(**kw)
+
+
+def split_kw() -> dict[str, Any]:
+    """track_game keywords of the ``RINKFLOW_SPLIT`` arm (``benchmarks/identity_diagnose.py --kw``)."""
+    return {"split": split_config()}
+
+
+def retrack_split(truth_dir: Path, video: Path | None, rng: np.random.Generator,
+                  detector: str = "default") -> ClipInput:
+    """:func:`retrack_source` with ``track_game(..., split=split_config())``."""
+    return retrack_source(truth_dir, video, rng, detector, split=split_config())
+
+
+def _split_tag() -> str:
+    """retrack_tag plus the RINKFLOW_SPLIT settings."""
+    import hashlib
+
+    return retrack_tag() + "p" + hashlib.sha256(os.environ.get("RINKFLOW_SPLIT", "").encode()).hexdigest()[:8]
+
+
+retrack_split.cache_tag = _split_tag  # type: ignore[attr-defined]

@@ -40,7 +40,7 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
                max_interp_s: float = 0.5, split: SplitConfig | bool = True,
                crossing: CrossingConfig | bool = False,
                reid_features: Sequence[npt.NDArray[np.float32] | None] | None = None,
-               reid: ReidUse | None = None) -> pd.DataFrame:
+               reid: ReidUse | None = None, image_wh: tuple[int, int] | None = None) -> pd.DataFrame:
     """Track one game.
 
     Args:
@@ -65,6 +65,8 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
             (:func:`tasks.tracking.reid.reid_features`), or None; used only with ``reid``.
         reid: where the re-ID rows enter (:class:`tasks.tracking.reid.ReidUse`); None (default):
             nowhere (the colour features alone, as before round 8).
+        image_wh: the frames' size (width, height); used only by the tracker's stature terms
+            (``TrackerConfig.stature_gate_m`` / ``stature_weight``, round 9, off by default).
         max_interp_s: gaps of a track up to this long (missed or occluded detections) are
             filled by linear interpolation of the box; such rows have ``interpolated`` True and
             ``score`` 0. 0 disables.
@@ -86,7 +88,7 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     if reid_features is not None and len(reid_features) != F:
         raise TrackingInputError("reid_features", f"{F} per-frame arrays (one per detections frame)", len(reid_features))
     use_reid = reid is not None and reid_features is not None
-    tracker = RinkTracker(fps, config)
+    tracker = RinkTracker(fps, config, image_wh=image_wh)
     reid_rows: list[npt.NDArray[np.float64]] = []
     cols: dict[str, list[npt.NDArray]] = {k: [] for k in ("frame", "track_id", "det", "xyxy", "score", "role", "team",
                                                            "contact")}

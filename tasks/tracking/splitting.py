@@ -16,6 +16,11 @@ the others did not help on the tuning seeds, docs/benchmarks/tracking.md):
   of the track).
 * **rink jump** — consecutive rows whose foot points lie further apart on the ice than
   ``rink_slack_m + rink_max_speed_mps · Δt`` (no skater moves that fast).
+* **ambiguous gap** (round 9, off by default) — a track re-acquired after a gap of ≥
+  ``gap_cut_frames`` frames while another track of the same settled class was within
+  ``gap_cut_near_m`` of it (at the last row before the gap or the first row after it): the
+  online re-association could have taken the teammate (docs/benchmarks/tracking.md, round 9),
+  so the track is cut there and the identity across the gap is left to stitching.
 
 A track is cut into fragments at the union of the cuts; the first fragment keeps its
 ``track_id``, later fragments get new ids above every existing id.
@@ -71,6 +76,11 @@ class SplitConfig:
             distance of the mean feature of A's last and C's first ``merge_app_rows`` rows must
             be ≤ ``merge_app_max`` (0: no gate) and adds ``merge_app_weight`` × it to the link
             cost (0: none). Both 0 by default (round 8, docs/benchmarks/tracking.md).
+        gap_cut_frames / gap_cut_near_m: ambiguous-gap cuts (module docstring);
+            ``gap_cut_frames`` 0 disables (the default).
+        gap_cut_min_jump_m: an ambiguous gap is cut only where the re-acquired foot point lies
+            at least this far from the constant-velocity extrapolation of the track's last
+            ≤ 10 rows before the gap (≥ 3 rows; fewer: cut); 0: no such condition.
     """
 
     min_segment_rows: int = 6
@@ -90,6 +100,9 @@ class SplitConfig:
     merge_app_max: float = 0.0
     merge_app_weight: float = 0.0
     merge_app_rows: int = 10
+    gap_cut_frames: int = 0
+    gap_cut_near_m: float = 2.0
+    gap_cut_min_jump_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.merge_link_frames, int) and not isinstance(self.merge_link_frames, bool)
@@ -115,7 +128,10 @@ class SplitConfig:
                 raise InvalidArgumentError(name, v, "an integer ≥ 1")
         if not (isinstance(self.min_class_share, int | float) and 0.5 < self.min_class_share <= 1.0):
             raise InvalidArgumentError("min_class_share", self.min_class_share, "a number in (0.5, 1]")
-        for name in ("min_class_llr", "appearance_jump", "rink_max_speed_mps", "rink_slack_m"):
+        if not (isinstance(self.gap_cut_frames, int) and self.gap_cut_frames >= 0):
+            raise InvalidArgumentError("gap_cut_frames", self.gap_cut_frames, "an integer ≥ 0 (0 disables)")
+        for name in ("min_class_llr", "appearance_jump", "rink_max_speed_mps", "rink_slack_m", "gap_cut_near_m",
+                     "gap_cut_min_jump_m"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InvalidArgumentError(name, v, "a finite number ≥ 0")
@@ -232,6 +248,63 @@ def rink_cuts(frames: IntArray, rink_xy: FloatArray, fps: float, config: SplitCo
     dt = np.diff(np.asarray(frames)[pos]) / fps
     bad = d > config.rink_slack_m + config.rink_max_speed_mps * dt
     return sorted(int(pos[i + 1]) for i in np.flatnonzero(bad))
+
+
+def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels: npt.NDArray[np.str_],
+             config: SplitConfig) -> dict[int, list[int]]:
+    """Per track id, row positions k (its rows sorted by frame) that start after a gap of ≥
+    ``gap_cut_frames`` frames while another track of the same settled class had a row within
+    ``gap_cut_near_m`` of this track's row k−1 (on that frame) or row k (on that frame)."""
+    out: dict[int, list[int]] = {}
+    if config.gap_cut_frames <= 0 or len(track_ids) == 0:
+        return out
+    xy = np.asarray(rink_xy, dtype=float)
+    settled = _settled_by_track(track_ids, labels, config.min_class_share)
+    by_frame: dict[int, npt.NDArray[np.intp]] = {}
+    ok = np.isfinite(xy).all(axis=1)
+    order = np.argsort(frames, kind="stable")
+    _, first = np.unique(frames[order], return_index=True)
+    for rows in np.split(order, first[1:]):
+        rows = rows[ok[rows]]
+        if len(rows):
+            by_frame[int(frames[rows[0]])] = rows
+
+    def near(row: int, t: int, cls: str) -> bool:
+        others = by_frame.get(int(frames[row]))
+        if others is None or not ok[row]:
+            return False
+        sel = others[(track_ids[others] != t)]
+        sel = sel[[settled.get(int(track_ids[o]), "") == cls for o in sel]]
+        return bool(len(sel)) and float(np.min(np.linalg.norm(xy[sel] - xy[row], axis=1))) <= config.gap_cut_near_m
+
+    def jumped(rows: npt.NDArray[np.intp], k: int) -> bool:
+        if config.gap_cut_min_jump_m <= 0:
+            return True
+        prev = rows[max(0, k - 10):k]
+        prev = prev[ok[prev]]
+        if len(prev) < 3 or not ok[rows[k]]:
+            return True
+        tt = frames[prev].astype(float)
+        A = np.c_[np.ones(len(tt)), tt - tt[-1]]
+        coef, *_ = np.linalg.lstsq(A, xy[prev], rcond=None)
+        pred = coef[0] + coef[1] * float(frames[rows[k]] - tt[-1])
+        return float(np.linalg.norm(xy[rows[k]] - pred)) >= config.gap_cut_min_jump_m
+
+    order = np.lexsort((frames, track_ids))
+    bounds = np.flatnonzero(np.diff(track_ids[order])) + 1
+    for rows in np.split(order, bounds):
+        if len(rows) < 2:
+            continue
+        t = int(track_ids[rows[0]])
+        cls = settled.get(t, "")
+        if not cls:
+            continue
+        gaps = np.flatnonzero(np.diff(frames[rows]) >= config.gap_cut_frames + 1) + 1
+        ks = [int(k) for k in gaps if (near(int(rows[k - 1]), t, cls) or near(int(rows[k]), t, cls))
+              and jumped(rows, int(k))]
+        if ks:
+            out[t] = ks
+    return out
 
 
 def settled_class(labels: npt.ArrayLike, min_share: float) -> str:
@@ -399,6 +472,7 @@ def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.Arr
         tid = moved_ids
     new_ids = tid.copy()
     next_id = int(tid.max()) + 1 if n else 1
+    gcuts = gap_cuts(tid, fr, np.asarray(rink_xy, dtype=float), labels, config) if rink_xy is not None else {}
     order = np.lexsort((fr, tid))
     bounds = np.flatnonzero(np.diff(tid[order])) + 1
     for rows in np.split(order, bounds):
@@ -413,6 +487,8 @@ def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.Arr
         if rink_xy is not None:
             for k in rink_cuts(fr[rows], np.asarray(rink_xy, dtype=float)[rows], fps, config):
                 found.setdefault(k, "rink")
+        for k in gcuts.get(int(tid[rows[0]]), []):
+            found.setdefault(k, "gap")
         if not found:
             continue
         old = int(tid[rows[0]])

@@ -48,6 +48,7 @@ class Track:
         "role_votes",
         "start_frame",
         "state",
+        "statures",
         "team_votes",
         "track_id",
     )
@@ -68,6 +69,8 @@ class Track:
         self.merge_frame = -1
         self.role_votes: Counter[str] = Counter([role])
         self.team_votes: Counter[str] = Counter([team])
+        #: recent apparent statures in metres (filled only when the tracker's stature terms are on)
+        self.statures: list[float] = []
 
     @property
     def is_active(self) -> bool:

@@ -38,6 +38,7 @@ from tasks.errors import InvalidArgumentError
 from tasks.tracking.errors import TrackingInputError
 from tasks.tracking.kalman import ConstantVelocityKF, constant_velocity_model, rink_measurement_cov
 from tasks.tracking.matching import INFEASIBLE, cosine_distance, iou_matrix, linear_assignment
+from tasks.tracking.stature import robust_mean, stature_m
 from tasks.tracking.track import Track, TrackState
 
 log = logging.getLogger(__name__)
@@ -86,6 +87,17 @@ class TrackerConfig:
         merge_team_cost: team mismatch cost for tracks hidden in a merge within the last
             ``merge_memory_s`` seconds (resolving the pair at separation by team colour).
         merge_memory_s: how long after a merge ``merge_team_cost`` applies.
+        stature_gate_m: round 9, 0 disables (default). With the image size given
+            (``RinkTracker(..., image_wh=...)``) every detection's apparent stature (box top vs
+            foot point through the frame's camera, :mod:`tasks.tracking.stature`) is measured;
+            a *lost* track (unmatched ≥ ``stature_min_gap`` frames) with ≥
+            ``stature_min_samples`` statures is not re-associated in stage 1 with a detection
+            whose stature differs from the track's trimmed mean by more than this (metres).
+        stature_weight: cost added per 0.1 m of that stature difference at the same pairs
+            (0: none, the default).
+        stature_min_gap / stature_min_samples / stature_window: frames lost before the stature
+            terms apply; statures a track needs; statures it keeps (the most recent; boxes
+            overlapping another detection above ``feature_overlap_iou`` are not kept).
     """
 
     alpha: float = 0.5
@@ -111,6 +123,11 @@ class TrackerConfig:
     merge_extra_std_m: float = 0.0
     merge_team_cost: float = 0.2
     merge_memory_s: float = 1.0
+    stature_gate_m: float = 0.0
+    stature_weight: float = 0.0
+    stature_min_gap: int = 1
+    stature_min_samples: int = 10
+    stature_window: int = 30
 
     def __post_init__(self) -> None:
         if self.space not in SPACES:
@@ -122,7 +139,8 @@ class TrackerConfig:
                 raise InvalidArgumentError(name, v, "a number in [0, 1]")
         for name in ("motion_weight", "max_cost", "max_lost_s", "gate_chi2", "rink_accel_std",
                      "pixel_accel_std", "foot_rel_std", "foot_min_std_px", "team_mismatch_cost",
-                     "overlap_inflation", "merge_extra_std_m", "merge_team_cost", "merge_memory_s"):
+                     "overlap_inflation", "merge_extra_std_m", "merge_team_cost", "merge_memory_s",
+                     "stature_gate_m", "stature_weight"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InvalidArgumentError(name, v, "a finite number ≥ 0")
@@ -130,6 +148,10 @@ class TrackerConfig:
             raise InvalidArgumentError("low_score", self.low_score, f"≤ high_score ({self.high_score})")
         if not (isinstance(self.n_init, int) and self.n_init >= 1):
             raise InvalidArgumentError("n_init", self.n_init, "an integer ≥ 1")
+        for name in ("stature_min_gap", "stature_min_samples", "stature_window"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise InvalidArgumentError(name, v, "an integer ≥ 1")
 
 
 #: Named configurations compared in the benchmark.
@@ -176,7 +198,10 @@ def _mahalanobis_sq_2d(d: FloatArray, S: FloatArray) -> FloatArray:
 class RinkTracker:
     """The rinkflow tracker (see module docstring). Ids start at 1 and are per instance."""
 
-    def __init__(self, fps: float, config: TrackerConfig | None = None) -> None:
+    def __init__(self, fps: float, config: TrackerConfig | None = None,
+                 image_wh: tuple[int, int] | None = None) -> None:
+        """``image_wh``: the frames' size, needed only by the stature terms (``stature_gate_m`` /
+        ``stature_weight``; the principal point is the image centre)."""
         if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
             raise TrackingInputError("fps", "a positive frame rate", fps)
         self.fps = float(fps)
@@ -187,6 +212,8 @@ class RinkTracker:
         self._F_px, self._Q_px_unit = constant_velocity_model(4, dt, c.pixel_accel_std)
         self.max_lost = max(1, round(c.max_lost_s * self.fps))
         self.merge_memory = round(c.merge_memory_s * self.fps)
+        self.image_wh = image_wh
+        self.use_stature = image_wh is not None and (c.stature_gate_m > 0 or c.stature_weight > 0)
         self.reset()
 
     # ------------------------------------------------------------------ public API
@@ -250,6 +277,10 @@ class RinkTracker:
                 self.counters["feet_off_the_ice"] += int(bad.sum())
                 rink_xy[bad] = np.nan
         H_inv: FloatArray | None = np.linalg.inv(Hm).astype(np.float64) if use_rink and Hm is not None else None
+        stature: FloatArray | None = None
+        if self.use_stature and Hm is not None and self.image_wh is not None and len(xyxy):
+            cu = detections.contact_uv[valid] if detections.contact_uv is not None else None
+            stature = stature_m(xyxy, cu, Hm, self.image_wh)
 
         high = np.flatnonzero(score >= c.high_score)
         low = np.flatnonzero((score >= c.low_score) & (score < c.high_score))
@@ -260,7 +291,7 @@ class RinkTracker:
         tentative = [i for i, t in enumerate(self.tracks) if t.state == TrackState.TENTATIVE]
         pred_boxes = self._predicted_boxes(H_inv)
 
-        ctx = (xyxy, foot, box_h, v_scale, feats, teams, rink_xy, rink_R, pred_boxes)
+        ctx = (xyxy, foot, box_h, v_scale, feats, teams, rink_xy, rink_R, pred_boxes, stature)
         # stage 1: high-score detections ↔ confirmed + lost tracks
         m1, _, rest_high = self._match(pool, high, ctx, appearance=True, max_cost=c.max_cost)
         for ti, di in m1:
@@ -288,6 +319,10 @@ class RinkTracker:
         for dk in np.flatnonzero(assign >= 0).tolist():
             t = self.tracks[assign[dk]]
             self._update_track(t, dk, xyxy, foot, box_h, v_scale, feats, roles, teams, rink_xy, rink_R, overlapped)
+            if stature is not None and np.isfinite(stature[dk]) and overlapped[dk] <= c.feature_overlap_iou:
+                t.statures.append(float(stature[dk]))
+                if len(t.statures) > c.stature_window:
+                    del t.statures[0]
         for i, t in enumerate(self.tracks):
             if i not in matched_tracks:
                 self._mark_missed(t)
@@ -381,7 +416,7 @@ class RinkTracker:
         """Gated assignment of tracks (indices into self.tracks) to detections (indices)."""
         if len(track_idx) == 0 or len(det_idx) == 0:
             return [], list(track_idx), np.asarray(det_idx, dtype=np.intp)
-        xyxy, foot, box_h, v_scale, feats, teams, rink_xy, rink_R, pred_boxes = ctx
+        xyxy, foot, box_h, v_scale, feats, teams, rink_xy, rink_R, pred_boxes, stature = ctx
         c = self.config
         tracks = [self.tracks[i] for i in track_idx]
         iou = iou_matrix(pred_boxes[track_idx], xyxy[det_idx])
@@ -394,6 +429,12 @@ class RinkTracker:
             cost = cost + c.motion_weight * np.minimum(d2, c.gate_chi2) / c.gate_chi2
             if c.team_mismatch_cost > 0 or (c.merge_iou > 0 and c.merge_team_cost > 0):
                 cost = cost + self._team_mismatch(tracks, teams[det_idx])
+            if stature is not None:
+                dst = self._stature_difference(tracks, stature[det_idx])
+                if c.stature_weight > 0:
+                    cost = cost + c.stature_weight * np.nan_to_num(dst, nan=0.0) / 0.1
+                if c.stature_gate_m > 0:
+                    gated |= dst > c.stature_gate_m
         else:  # low-score stage: no appearance (crops of occluded people), motion still counts
             cost = 1.0 - iou + c.motion_weight * np.minimum(d2, c.gate_chi2) / c.gate_chi2
             gated |= iou < c.low_min_iou
@@ -441,6 +482,17 @@ class RinkTracker:
         if rows and len(cols):
             tf = np.stack([tracks[r].feature for r in rows])  # type: ignore[misc]
             out[np.ix_(np.asarray(rows, dtype=np.intp), cols)] = cosine_distance(tf, feats[det_idx][cols])
+        return out
+
+    def _stature_difference(self, tracks: list[Track], det_stature: FloatArray) -> FloatArray:
+        """(T, M) |track stature − detection stature| for lost tracks (unmatched ≥
+        ``stature_min_gap`` frames) with enough statures; NaN elsewhere (no term)."""
+        c = self.config
+        out = np.full((len(tracks), len(det_stature)), np.nan)
+        for r, t in enumerate(tracks):
+            if (t.state == TrackState.LOST and t.frames_since_update >= c.stature_min_gap
+                    and len(t.statures) >= c.stature_min_samples):
+                out[r] = np.abs(robust_mean(t.statures) - det_stature)
         return out
 
     def _team_mismatch(self, tracks: list[Track], det_teams: npt.NDArray[np.str_]) -> FloatArray:
