@@ -22,7 +22,9 @@ variants): the ceiling of a contact-point detector (docs/benchmarks/impacts.md, 
 Round 8 (issue 6, session 7) tunes on the pool of every seed looked at before (``--pool``:
 9101–9116, 9301–9306, 9401–9406 and 9501–9504, each set with its own rendered clips and chain
 cache, :data:`POOL_SETS`; ``--sets`` for others) and prints each set, the pool and a markdown
-table. Earlier rounds tuned on seeds 9101–9116 and reported on held-out seeds:
+table. Round 9 (session 8) adds the second-stage candidate scorer (``ImpactConfig(scorer=…)``,
+trained and cross-validated by ``benchmarks/impacts_scorer.py``; variants ``r9: …``).
+Earlier rounds tuned on seeds 9101–9116 and reported on held-out seeds:
 
     .venv/bin/python benchmarks/impacts.py --seeds 9101-9116            # tuning
     .venv/bin/python benchmarks/impacts.py --seeds 9201-9212            # held-out
@@ -301,6 +303,12 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
                 finds = [[j for j, (t, tf) in enumerate(tk) if timp["scripted"].iloc[j] and t == _key(r.track_a, r.track_b)
                           and abs(int(r.frame) - tf) <= tol] for r in cand.itertuples()]
                 cand_rows[-1]["finds"] = [[f"{c['clip']}:{j}" for j in fl] for fl in finds]
+                # the oracle closing of the truth impact each candidate matches (nearest in time; round 9)
+                cand_rows[-1]["closing_true"] = [
+                    min(((abs(int(r.frame) - tf), float(cv)) for t, tf, cv in zip(
+                        (x[0] for x in tk), (x[1] for x in tk), timp["closing_velocity_mps"], strict=True)
+                        if t == _key(r.track_a, r.track_b) and abs(int(r.frame) - tf) <= tol),
+                        default=(0, np.nan))[1] for r in cand.itertuples()]
         cr = pd.DataFrame(rows)
         out: dict[str, Any] = {"seconds": time.perf_counter() - t0}
         if len(cr):
@@ -359,6 +367,12 @@ def pool_results(per_set: dict[str, dict[str, Any]]) -> dict[str, Any]:
         pooled[name] = out
     return pooled
 
+
+#: issue 6 round 9: the candidate generation the scorer is trained on (hand gates off, stop
+#: candidates on, longer refine / boards-stop reach) and where the round's scorer is written
+R9_LOOSE: dict[str, Any] = {"min_impulse_ratio": 0.0, "max_miss_distance_m": None, "max_brake_ratio": None,
+                            "stop_candidates": True, "refine_max_frames": 20, "boards_stop_reach_frames": 20}
+R9_SCORER = ROOT / "data" / "bench" / "impacts_r9" / "impact_scorer.json"
 
 #: issue 6 round 8: the pool of every seed looked at before (label, seeds, rendered clips, chain cache)
 POOL_SETS = ("9101-9116@data/bench/impacts/video@data/bench/velocity/chain_r6;"
@@ -803,6 +817,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "r8: merge + brake 1.5": {"H": "H", "merge_candidates": True, "max_brake_ratio": 1.5},
     "r8: merge + brake 2.0": {"H": "H", "merge_candidates": True, "max_brake_ratio": 2.0},
     "r8: brake 1.0": {"H": "H", "max_brake_ratio": 1.0},
+    # round 9 (session 8): the second-stage candidate scorer (benchmarks/impacts_scorer.py trains it)
+    "r9: loose generation (no scorer)": {"H": "H", **R9_LOOSE},
+    "r9: scorer": {"H": "H", "scorer": str(R9_SCORER)},
+    "r9: scorer + earliest repeat kept": {"H": "H", "scorer": str(R9_SCORER), "scorer_dedupe": "frame"},
+    "r9: scorer at 0.58 (CV best F1)": {"H": "H", "scorer": str(R9_SCORER), "scorer_threshold": 0.58},
 }
 
 

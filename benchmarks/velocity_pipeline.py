@@ -57,9 +57,11 @@ class PipelineSourceError(RinkflowError):
 #: where the chain's outputs are kept between benchmark runs (``RINKFLOW_CHAIN_CACHE`` overrides;
 #: set it to ``off`` to always recompute)
 CHAIN_CACHE = ROOT / "data" / "bench" / "velocity" / "chain"
-#: the chain's code and weights; any change to these gives a new cache key
-_CHAIN_SOURCES = ("models", "tasks/detection", "tasks/homography", "tasks/tracking", "tasks/landmarks",
-                  "flows/stages.py", "tasks/config.py")
+#: the chain's code and weights; any change to these gives a new cache key (only the detector
+#: weights the chain loads: the model card or a later stage's model, e.g. the impact scorer, do
+#: not re-run it — round 9; earlier keys hashed every file under models/)
+_CHAIN_SOURCES = ("models/rinknet.*", "models/refiner.*", "models/landmarks.*", "tasks/detection",
+                  "tasks/homography", "tasks/tracking", "tasks/landmarks", "flows/stages.py", "tasks/config.py")
 
 
 def chain_key(video: Path, detector: str) -> str:
@@ -70,7 +72,10 @@ def chain_key(video: Path, detector: str) -> str:
     h = hashlib.sha1(f"{fingerprint_video(video, probe_video(video).n_frames)}:{detector}".encode())
     for rel in _CHAIN_SOURCES:
         p = ROOT / rel
-        files = sorted(q for q in p.rglob("*") if q.is_file() and "__pycache__" not in q.parts) if p.is_dir() else [p]
+        if "*" in rel:
+            files = sorted(p.parent.glob(p.name))
+        else:
+            files = sorted(q for q in p.rglob("*") if q.is_file() and "__pycache__" not in q.parts) if p.is_dir() else [p]
         for q in files:
             if q.exists():
                 h.update(str(q.relative_to(ROOT)).encode())

@@ -32,6 +32,9 @@ from tasks.errors import RinkflowError
 from tasks.manifest import GameSpec
 from tasks.video import VideoInfo, fingerprint_video, plan_chunks, probe_video
 
+#: the shipped impact candidate scorer (models/MODEL_CARD.md), on by default in the impacts stage
+DEFAULT_IMPACT_SCORER = stages.REPO_ROOT / "models" / "impact_scorer.json"
+
 
 class GameFailedError(RinkflowError):
     """A game could not be processed (the message names the game and the cause)."""
@@ -209,7 +212,9 @@ def impacts_task(
         # in a season run one upstream event that matches no track must not lose the game:
         # it is left out, logged and kept in a sidecar (``impacts_options: {on_unmatched: raise}``
         # restores the strict behaviour of ``find_impacts``)
-        kwargs = {"on_unmatched": "drop", **options}
+        # the shipped second-stage candidate scorer is on by default (issue 6 round 9;
+        # ``impacts_options: {scorer: null}`` gives the hand-gated candidates of ``find_impacts``)
+        kwargs = {"on_unmatched": "drop", "scorer": str(DEFAULT_IMPACT_SCORER), **options}
         impacts, player_impacts = fn(
             pd.read_parquet(tracks_path), pd.read_parquet(velocities_path), fps, load_rink(rink),
             upstream_events=events, game_id=game_id, H=H, **kwargs,

@@ -6,6 +6,7 @@ from tasks.impacts.core import (
     ImpactConfig,
     PreImpact,
     boards_contact_candidates,
+    candidate_features,
     find_impacts,
     impulse_ratio,
     player_contact_candidates,
@@ -21,6 +22,7 @@ from tasks.impacts.events import (
     load_impact_events,
     match_events,
 )
+from tasks.impacts.scorer import ImpactScorer, ScorerError, load_scorer
 from tasks.velocity.errors import UnmatchedEventError
 
 __all__ = [
@@ -32,12 +34,16 @@ __all__ = [
     "PLAYER_IMPACT_COLUMNS",
     "ImpactConfig",
     "ImpactEventsError",
+    "ImpactScorer",
     "PreImpact",
+    "ScorerError",
     "UnmatchedEventError",
     "boards_contact_candidates",
+    "candidate_features",
     "find_impacts",
     "impulse_ratio",
     "load_impact_events",
+    "load_scorer",
     "match_events",
     "player_contact_candidates",
     "pre_impact_velocity",

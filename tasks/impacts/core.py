@@ -48,6 +48,7 @@ from scipy.special import ndtr
 
 from tasks.errors import VelocityError
 from tasks.impacts.events import BOUNDARY_CONTACTS, load_impact_events, match_events
+from tasks.impacts.scorer import RAW, ScorerError, feature_vector, load_scorer
 from tasks.rink import NHL, RinkTemplate
 from tasks.velocity.bands import bands_of
 from tasks.velocity.core import estimate_noise_m, estimate_velocities
@@ -227,6 +228,14 @@ class ImpactConfig:
     are dropped — a hit changes the relative velocity within a few frames at contact, two
     players steering round each other brake over many frames before their closest approach
     (the ratios are in ``impacts_df.attrs['brake_ratio']`` either way).
+    ``scorer`` (None, default: off): path of a second-stage candidate scorer
+    (:mod:`tasks.impacts.scorer`, issue 6 round 9): the candidates are generated with the
+    scorer file's ``generation`` overrides of these fields (looser gates) and kept when its
+    probability is ≥ ``scorer_threshold`` (None: the file's threshold); the probability is the
+    candidate's ``confidence``, and repeats of a contact are de-duplicated keeping the most
+    probable (``scorer_dedupe='confidence'``; ``'frame'``: the earliest, as without a scorer). Every candidate's features are in
+    ``impacts_df.attrs['candidate_features']`` either way (before de-duplication; as a table:
+    :func:`candidate_features`).
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -287,8 +296,16 @@ class ImpactConfig:
     max_brake_ratio: float | None = 1.0
     impulse_max_ratio: float | None = None
     spread_ci: bool = False
+    scorer: str | None = None
+    scorer_threshold: float | None = None
+    scorer_dedupe: str = "confidence"
 
     def __post_init__(self) -> None:
+        if self.scorer_dedupe not in ("frame", "confidence"):
+            raise VelocityArgumentError("scorer_dedupe", self.scorer_dedupe, "frame, confidence")
+        if self.scorer_threshold is not None and not (
+                math.isfinite(self.scorer_threshold) and 0 <= self.scorer_threshold <= 1):
+            raise VelocityArgumentError("scorer_threshold", self.scorer_threshold, "None or in [0, 1]")
         if not isinstance(self.merge_reach_frames, int) or isinstance(self.merge_reach_frames, bool) \
                 or self.merge_reach_frames < 0:
             raise VelocityArgumentError("merge_reach_frames", self.merge_reach_frames, "an integer ≥ 0")
@@ -1168,14 +1185,15 @@ def _participant_keys(row: dict[str, Any]) -> list[tuple[Any, ...]]:
 
 
 def dedupe_impacts(
-    impacts: list[dict[str, Any]], window_frames: int
+    impacts: list[dict[str, Any]], window_frames: int, by: str = "frame",
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Drop contact candidates that repeat an upstream event or an earlier candidate.
 
     A candidate is a duplicate when a row of the same ``kind`` and the same players (see
     :func:`_participant_keys`) lies within ``window_frames`` of its ``frame``: an upstream row
     (before or after it; the upstream row wins), else an already kept candidate (in frame
-    order, the earliest wins). Upstream rows are never dropped.
+    order, the earliest wins; ``by='confidence'``: in order of decreasing ``confidence``, the
+    most confident wins — the candidate scorer's order). Upstream rows are never dropped.
 
     Returns:
         (kept rows in their input order, one ``{impact_id, duplicate_of, source_of_kept,
@@ -1193,8 +1211,11 @@ def dedupe_impacts(
         if row["source"] != "candidate":
             add(row)
     drop: dict[int, dict[str, Any]] = {}
+    if by not in ("frame", "confidence"):
+        raise VelocityArgumentError("by", by, "frame, confidence")
     cands = sorted((i for i, r in enumerate(impacts) if r["source"] == "candidate"),
-                   key=lambda i: (int(impacts[i]["frame"]), str(impacts[i]["impact_id"]), i))
+                   key=lambda i: ((-float(impacts[i]["confidence"]),) if by == "confidence" else ())
+                   + (int(impacts[i]["frame"]), str(impacts[i]["impact_id"]), i))
     for i in cands:
         row = impacts[i]
         f = int(row["frame"])
@@ -1249,6 +1270,14 @@ def find_impacts(
     cfg = config or ImpactConfig(**params)
     if config is not None and params:
         cfg = ImpactConfig(**{**config.__dict__, **params})
+    scorer = None
+    if cfg.scorer is not None and candidates:
+        scorer = load_scorer(cfg.scorer)
+        unknown = sorted(set(scorer.generation) - set(ImpactConfig.__dataclass_fields__) - {"scorer"})
+        if unknown:
+            raise ScorerError(f"impact scorer {cfg.scorer}: generation sets unknown ImpactConfig field(s) {unknown}")
+        cfg = replace(cfg, **{k: v for k, v in scorer.generation.items() if k != "scorer"})
+    thr = (cfg.scorer_threshold if cfg.scorer_threshold is not None else scorer.threshold) if scorer else math.nan
     if not fps > 0:
         raise VelocityArgumentError("fps", fps, "> 0")
     for name, df, need in (
@@ -1354,18 +1383,19 @@ def find_impacts(
             # the stop rules look for where the measurements stop, not the bridged rows
             cand_vel = cand_vel.merge(tr[["frame", "track_id", "interpolated"]], on=["frame", "track_id"], how="left")
         if cfg.player_candidates:
-            found = player_contact_candidates(cand_vel, meta, cfg, boxes=tracks, fps=fps)
+            found = [(*c, "pair") for c in player_contact_candidates(cand_vel, meta, cfg, boxes=tracks, fps=fps)]
             if cfg.stop_candidates:
-                found += disappearance_candidates(cand_vel, meta, cfg, boxes=tracks)
+                found += [(*c, "stop") for c in disappearance_candidates(cand_vel, meta, cfg, boxes=tracks)]
             if cfg.merge_candidates:
-                found += merge_contact_candidates(cand_vel, meta, cfg, fps)
-            for closest, first, a, b in found:
+                found += [(*c, "merge") for c in merge_contact_candidates(cand_vel, meta, cfg, fps)]
+            for closest, first, a, b, rule in found:
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": b, "kind": "player-player",
-                              "source": "candidate", "refine": True, "closest": closest})
+                              "source": "candidate", "refine": True, "closest": closest, "rule": rule})
         if cfg.boards_candidates:
             for closest, first, a in boards_contact_candidates(cand_vel, meta, rink, cfg, fps):
                 specs.append({"frame": first, "pre_end": first, "a": a, "b": None, "kind": "player-boards",
-                              "source": "candidate", "refine": True, "closest": closest})
+                              "source": "candidate", "refine": True, "closest": closest,
+                              "rule": "boards" if closest != first else "boards_stop"})
 
     impacts: list[dict[str, Any]] = []
     players: list[dict[str, Any]] = []
@@ -1373,6 +1403,10 @@ def find_impacts(
     W = cfg.pre_window_frames
     ratios: dict[str, float] = {}
     brakes: dict[str, float] = {}
+    feats: list[dict[str, Any]] = []
+    interp_all = tr["interpolated"].fillna(False).to_numpy(dtype=bool) if "interpolated" in tr.columns \
+        else np.zeros(len(tr), dtype=bool)
+    interp_by = {tid: interp_all[idx] for tid, idx in groups}
     for s in specs:
         f = s["frame"]
         f_end = s.get("pre_end", f)
@@ -1460,7 +1494,7 @@ def find_impacts(
         if s["source"] == "candidate" and s["kind"] == "player-boards" and cfg.max_boards_miss_m is not None \
                 and not dist <= cfg.max_boards_miss_m:
             continue  # the approach carried forward never reaches the boards
-        rho = math.nan
+        rho = brake = math.nan
         if s["b"] is not None:
             rho = impulse_ratio(per_track[s["a"]][:2], per_track[s["b"]][:2], f_end, f, fps, W,
                                 cfg.post_window_frames, closing)
@@ -1481,6 +1515,19 @@ def find_impacts(
         tb = s["b"]
         iid = f"{gid}:{s['source']}:{f}:{s['a']}:{'' if tb is None else tb}"
         ma, mb = meta_by.loc[s["a"]], (meta_by.loc[tb] if tb is not None else None)
+        if s["source"] == "candidate":
+            raw = _candidate_raw(s, f, f_end, pre, per_track, head_xy, interp_by, sigma, rink, fps, W,
+                                 cfg.post_window_frames, closing, rel, dist, rho, brake, coverage, score, where)
+            prob = math.nan
+            if scorer is not None:
+                prob = float(scorer.proba(feature_vector(raw))[0])
+            feats.append({"impact_id": iid, "frame": f, "kind": s["kind"], "source": s["source"],
+                          "track_a": s["a"], "track_b": tb, "player_a": ma["player_id"],
+                          "player_b": None if mb is None else mb["player_id"], **raw, "probability": prob})
+            if scorer is not None:
+                if not prob >= thr:
+                    continue  # the second stage says: not a contact
+                conf = prob
         impacts.append({
             "game_id": gid, "impact_id": iid, "frame": f, "t_s": f / fps, "source": s["source"],
             "kind": s["kind"], "track_a": s["a"], "track_b": tb,
@@ -1514,7 +1561,7 @@ def find_impacts(
     deduplicated: list[dict[str, Any]] = []
     window = cfg.dedupe_frames(fps)
     if window is not None:
-        impacts, deduplicated = dedupe_impacts(impacts, window)
+        impacts, deduplicated = dedupe_impacts(impacts, window, cfg.scorer_dedupe if scorer is not None else "frame")
         kept_ids = {r["impact_id"] for r in impacts}
         gone = {d["impact_id"] for d in deduplicated} - kept_ids
         players = [pr for pr in players if pr["impact_id"] not in gone]
@@ -1538,4 +1585,100 @@ def find_impacts(
     imp.attrs["deduplicated"] = deduplicated
     imp.attrs["impulse_ratio"] = {k: v for k, v in ratios.items() if k in set(imp["impact_id"])}
     imp.attrs["brake_ratio"] = {k: v for k, v in brakes.items() if k in set(imp["impact_id"])}
+    # plain Python values: attrs must stay JSON-serialisable (DataFrame.to_parquet writes them)
+    imp.attrs["candidate_features"] = [{k: _plain(v) for k, v in r.items()} for r in feats]
     return imp, pim[list(PLAYER_IMPACT_COLUMNS)]
+
+
+CANDIDATE_FEATURE_COLUMNS: tuple[str, ...] = (
+    "impact_id", "frame", "kind", "source", "track_a", "track_b", "player_a", "player_b", *RAW, "probability")
+
+
+def candidate_features(impacts: pd.DataFrame) -> pd.DataFrame:
+    """The candidates' raw scorer quantities that :func:`find_impacts` left in
+    ``impacts.attrs['candidate_features']`` (one row per candidate before the scorer's
+    threshold and de-duplication; ``probability`` NaN without a scorer) as a table."""
+    rows = impacts.attrs.get("candidate_features", [])
+    return pd.DataFrame(rows, columns=list(CANDIDATE_FEATURE_COLUMNS))
+
+
+def _plain(v: Any) -> Any:
+    """numpy scalars → Python scalars; pandas NA → None."""
+    if isinstance(v, np.generic):
+        return v.item()
+    if v is not None and not isinstance(v, (str, bool, int, float)) and pd.isna(v):
+        return None
+    return v
+
+
+def _candidate_raw(
+    s: dict[str, Any], f: int, f_end: int, pre: dict[str, PreImpact],
+    per_track: dict[Any, tuple[npt.NDArray[np.int64], FloatArray, FloatArray]], head_xy: dict[Any, FloatArray],
+    interp_by: dict[Any, npt.NDArray[np.bool_]], sigma: dict[Any, float], rink: RinkTemplate, fps: float, W: int,
+    post_frames: int, closing: float, rel: float, dist: float, rho: float, brake: float, coverage: float,
+    score: float, where: FloatArray,
+) -> dict[str, Any]:
+    """The raw quantities (:data:`tasks.impacts.scorer.RAW`) of one contact candidate, from
+    what :func:`find_impacts` computed for it plus the tracks around it: the closest measured
+    (head-anchored) separation of the pair (boards: the player's distance to the boards) over
+    frames ``[pre_end − 2, contact + 3]``, the relative velocity change across the contact
+    and the closing velocity after it (least-squares lines, as :func:`impulse_ratio`), the
+    frames since the last / until the next measured row at contact (``gap_frames`` /
+    ``resume_frames``, 30 when none), interpolated rows in the window, the shorter track's
+    measured rows, the distance of the contact to the boards, the players' pre-impact speeds
+    and the tracks' noise."""
+    sides = [s["a"]] + ([s["b"]] if s["b"] is not None else [])
+    lo, hi = f_end - 2, f + 3
+    seen_d = math.nan
+    if s["b"] is not None:
+        fa, fb = per_track[s["a"]][0], per_track[s["b"]][0]
+        ha, hb = head_xy[s["a"]], head_xy[s["b"]]
+        common, ia, ib = np.intersect1d(fa, fb, return_indices=True)
+        sel = (common >= lo) & (common <= hi)
+        dd = np.hypot(*(hb[ib[sel]] - ha[ia[sel]]).T) if sel.any() else np.zeros(0)
+        dd = dd[np.isfinite(dd)]
+        seen_d = float(dd.min()) if len(dd) else math.nan
+    else:
+        fa, ha = per_track[s["a"]][0], head_xy[s["a"]]
+        sel = (fa >= lo) & (fa <= hi) & np.isfinite(ha).all(axis=1)
+        seen_d = float(rink.distance_to_boards(ha[sel]).min()) if sel.any() else math.nan
+    slopes = {}
+    for tid in sides:
+        fr, xy, _ = per_track[tid]
+        slopes[tid] = (_line_slope(fr, xy, f_end - W, f_end, fps, 4),
+                       _line_slope(fr, xy, f + 2, f + 2 + post_frames, fps, 4))
+    delta = post = math.nan
+    if all(v0 is not None and v1 is not None for v0, v1 in slopes.values()):
+        if s["b"] is not None:
+            (a0, a1), (b0, b1) = slopes[s["a"]], slopes[s["b"]]
+            assert a0 is not None and a1 is not None and b0 is not None and b1 is not None
+            delta = float(np.hypot(*((a1 - b1) - (a0 - b0))))
+            d = pre["b"].xy_m - pre["a"].xy_m
+            n = d / max(float(np.hypot(*d)), 1e-9)
+            post = float((a1 - b1) @ n)
+        else:
+            a0, a1 = slopes[s["a"]]
+            assert a0 is not None and a1 is not None
+            delta = float(np.hypot(*(a1 - a0)))
+            post = float(a1 @ rink.boards_normal(pre["a"].xy_m[None])[0])
+    gaps, resumes, interp, rows = [], [], 0, []
+    for tid in sides:
+        fr, xy, _ = per_track[tid]
+        ok = np.isfinite(xy).all(axis=1)
+        before = fr[ok & (fr <= f)]
+        after = fr[ok & (fr > f)]
+        gaps.append(min(30, f - int(before.max())) if len(before) else 30)
+        resumes.append(min(30, int(after.min()) - f) if len(after) else 30)
+        interp += int((interp_by[tid] & (fr >= f - W) & (fr <= f)).sum())
+        rows.append(int(ok.sum()))
+    speeds = [float(np.hypot(*p.v_mps)) for p in pre.values()]
+    return {
+        "is_boards": s["kind"] == "player-boards", "rule": s.get("rule", "pair"), "closing_mps": closing,
+        "relative_speed_mps": rel, "miss_distance_m": dist, "min_seen_distance_m": seen_d, "impulse_ratio": rho,
+        "brake_ratio": brake, "delta_rel_mps": delta, "post_closing_mps": post, "refine_frames": f - f_end,
+        "coverage": coverage, "score": score, "gap_frames": max(gaps), "resume_frames": max(resumes),
+        "interp_rows": interp, "track_rows": min(rows),
+        "boards_distance_m": float(rink.distance_to_boards(np.asarray(where, float)[None])[0]),
+        "speed_max_mps": max(speeds), "speed_min_mps": min(speeds),
+        "noise_m": max(float(sigma[t]) for t in sides),
+    }
