@@ -372,7 +372,7 @@ def pool_results(per_set: dict[str, dict[str, Any]]) -> dict[str, Any]:
 #: candidates on, longer refine / boards-stop reach) and where the round's scorer is written
 R9_LOOSE: dict[str, Any] = {"min_impulse_ratio": 0.0, "max_miss_distance_m": None, "max_brake_ratio": None,
                             "stop_candidates": True, "refine_max_frames": 20, "boards_stop_reach_frames": 20}
-R9_SCORER = ROOT / "data" / "bench" / "impacts_r9" / "impact_scorer.json"
+R9_SCORER = ROOT / "models" / "impact_scorer.json"  # = data/bench/impacts_r9/impact_scorer.json, shipped
 
 #: issue 6 round 8: the pool of every seed looked at before (label, seeds, rendered clips, chain cache)
 POOL_SETS = ("9101-9116@data/bench/impacts/video@data/bench/velocity/chain_r6;"
