@@ -335,6 +335,15 @@ def landmark_variants(points_dir: Path | None = None, which: str = "all") -> dic
             "geometry ≥ 0.1 within 3 px, cold start, fit RMS ≤ 0.5 m": replace(g, geometry_max_rmse_m=0.5),
         }
         return {"geometry pass + point refiner": points["geometry pass + point refiner"], **refined(r7b)}
+    if which == "r9":
+        # round 9: the shipped refiner (models/) vs the one in --landmark-points-dir, each with its
+        # manifest's decoding (the default detector: refiner + geometric check)
+        shipped = LandmarkPointDecodeConfig(**load_point_manifest(None).get("decode", {}))
+        return {
+            "shipped refiner (models/), default decode": {"decode": DecodeConfig(), "landmark_points": True,
+                                                          "landmark_points_config": shipped},
+            f"refiner {pdir or 'models/'}, its decode": {**lp, "landmark_points_config": base},
+        }
     if which == "final7":
         # round 7's held-out comparison: the default (refiner off), v3 as shipped in round 6, the choice
         g = replace(base, geometry_threshold=0.1, geometry_px=3.0, geometry_cold_start=True)
@@ -650,9 +659,10 @@ def main() -> None:
     ap.add_argument("--refiner-dir", type=Path, default=None, help="refiner files (default: models/)")
     ap.add_argument("--landmarks", action="store_true", help="landmark decoders side by side (one run) instead")
     ap.add_argument("--landmark-points-dir", type=Path, default=None, help="landmark point refiner files (default: models/)")
-    ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final", "r6", "r7", "r7b", "final7"), default="all",
+    ap.add_argument("--landmark-variants", choices=("all", "points", "decode", "final", "r6", "r7", "r7b", "final7", "r9"), default="all",
                     help="which landmark decoders (--landmarks): all, the point refiner's variants, its round-5 decode options, "
-                         "the final comparison, the round-6 candidates (r6), round 7's geometric check (r7, r7b) and its held-out comparison (final7)")
+                         "the final comparison, the round-6 candidates (r6), round 7's geometric check (r7, r7b) and its held-out comparison (final7), "
+                         "the shipped refiner vs --landmark-points-dir's, both with their manifest's decoding (r9)")
     ap.add_argument("--context", type=int, default=0,
                     help="landmarks in video context (Round 8): run the first N frames of each eval clip in order "
                          "(90 = whole clip) as a pipeline chunk, score the sampled frames; 0: off")

@@ -17,7 +17,8 @@ on or off (default: the detector's default), e.g.
 ``decode``; values are JSON, else strings), e.g. ``--landmark-points-decode
 corroborated_threshold=0.1 corroborate=both``.
 ``--loo-max-inliers N`` sets :func:`tasks.homography.localize_chunk`'s leave-one-out check
-(frames with 4..N inliers; 0 = off).
+(frames with 4..N inliers; 0 = off). ``--shared-centre`` sets its experimental ``shared_centre``
+(Round 9).
 
 ``--landmark-after KEY=VALUE ...`` (Round 8) runs the step after localisation
 (:mod:`tasks.homography.landmarks_after`, fields of ``AfterLocalisationConfig``; ``on`` for its
@@ -63,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="localize_chunk's leave-one-out check of fits with 4..N inliers (0 = off; default: its default)")
     ap.add_argument("--loo-groups", default=None,
                     help="comma-separated groups the leave-one-out check may drop ('any': every group; default: its default)")
+    ap.add_argument("--shared-centre", action="store_true",
+                    help="localize_chunk(shared_centre=True) (Round 9 guard of the experimental shared camera centre)")
     ap.add_argument("--landmark-after", nargs="+", default=None, metavar="KEY=VALUE",
                     help="the step after localisation (Round 8): 'on' or AfterLocalisationConfig fields (JSON values)")
     args, rest = ap.parse_known_args(argv)
@@ -71,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         loo_kw["loo_max_inliers"] = args.loo_max_inliers
     if args.loo_groups is not None:
         loo_kw["loo_groups"] = () if args.loo_groups == "any" else tuple(args.loo_groups.split(","))
+    if args.shared_centre:
+        loo_kw["shared_centre"] = True
     if loo_kw:
         bench.localize_chunk = functools.partial(bench.localize_chunk, **loo_kw)
     if args.skip_per_frame:

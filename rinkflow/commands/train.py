@@ -119,6 +119,35 @@ def register(app: typer.Typer) -> None:
             "", "--landmarks-extra-group-crops",
             help="Truth crops per visible landmark by group in the extra cache, e.g. circle_point=3,crease_point=2 (others: 1)."
         ),
+        landmarks_focus_cache: Path | None = typer.Option(
+            None, "--landmarks-focus-cache", help="A failure-mode landmark cache (.npz; built when missing or stale): "
+            "panning / zoom clips with strong motion blur, their fastest frames (tasks.detection.landmark_point_data)."
+        ),
+        landmarks_focus_clips: int = typer.Option(48, "--landmarks-focus-clips", help="Clips of the focus cache."),
+        landmarks_focus_seed0: int = typer.Option(
+            3401, "--landmarks-focus-seed0", help="First clip seed of the focus cache (Round 9 used 3401–3448 and 3451–3498)."
+        ),
+        landmarks_focus_frames_per_clip: int = typer.Option(12, "--landmarks-focus-frames-per-clip", help="Frames per focus clip."),
+        landmarks_focus_fast_frames: int = typer.Option(
+            8, "--landmarks-focus-fast-frames", help="Of those, per panning / zoom clip, the most blurred frames (≥ 5 apart)."
+        ),
+        landmarks_focus_blur: str = typer.Option(
+            "0.6,2.2", "--landmarks-focus-blur", help="LOW,HIGH range of the focus clips' motion-blur scale (uniform)."
+        ),
+        landmarks_focus_modes: str = typer.Option(
+            "panning,zoom,panning,zoom,panning,fixed,panning,zoom", "--landmarks-focus-modes",
+            help="Camera modes cycled over the focus clips (comma-separated)."
+        ),
+        landmarks_focus_truth_crops: int = typer.Option(
+            2, "--landmarks-focus-truth-crops", help="Jittered crops per visible landmark in the focus cache."
+        ),
+        landmarks_focus_extreme_crops: int = typer.Option(
+            0, "--landmarks-focus-extreme-crops", help="Extra jittered crops per visible faceoff-circle extreme in the focus cache."
+        ),
+        landmarks_focus_group_crops: str = typer.Option(
+            "", "--landmarks-focus-group-crops",
+            help="Truth crops per visible landmark by group in the focus cache, e.g. circle_point=4 (others: --landmarks-focus-truth-crops)."
+        ),
         reid_cache: Path = typer.Option(
             Path("warehouse/cache/reid_train.npz"), "--reid-cache", help="Re-ID training crops (.npz; rebuilt when stale)."
         ),
@@ -153,7 +182,11 @@ def register(app: typer.Typer) -> None:
                              landmarks_steps, landmarks_batch_size, landmarks_minutes, seed, threads, say_r,
                              landmarks_context_factor, landmarks_mode_balance, landmarks_init, landmarks_lr,
                              _extra_landmark_data(landmarks_extra_cache, landmarks_extra_clips, landmarks_extra_frames_per_clip,
-                                                  landmarks_extra_seed0, landmarks_extra_modes, landmarks_extra_group_crops))
+                                                  landmarks_extra_seed0, landmarks_extra_modes, landmarks_extra_group_crops),
+                             _focus_landmark_data(landmarks_focus_cache, landmarks_focus_clips, landmarks_focus_seed0,
+                                                  landmarks_focus_frames_per_clip, landmarks_focus_fast_frames,
+                                                  landmarks_focus_blur, landmarks_focus_modes, landmarks_focus_truth_crops,
+                                                  landmarks_focus_group_crops, landmarks_focus_extreme_crops))
             typer.echo(str(out / "landmarks.json"))
         if stage == "reid":
             import torch
@@ -195,15 +228,44 @@ def _extra_landmark_data(
             "modes": mode_list, "group_truth_crops": tuple(pairs)}
 
 
+def _focus_landmark_data(
+    cache: Path | None, clips: int, seed0: int, frames_per_clip: int, fast_frames: int, blur: str, modes: str,
+    truth_crops: int, group_crops: str = "", extreme_crops: int = 0,
+) -> tuple[Path, Any] | None:
+    """The ``--landmarks-focus-*`` options as (cache, FocusDataConfig) (None without
+    ``--landmarks-focus-cache``); malformed values exit with status 2."""
+    if cache is None:
+        return None
+    from tasks.detection.landmark_point_data import FocusDataConfig
+    from tasks.errors import InvalidArgumentError
+
+    try:
+        lo, hi = (float(x) for x in blur.split(","))
+        pairs = tuple((g.strip(), int(n)) for g, n in (x.split("=") for x in group_crops.split(",") if x.strip()))
+        from tasks.rink import LANDMARK_GROUPS
+
+        if any(g not in LANDMARK_GROUPS or n < 0 for g, n in pairs):
+            raise ValueError(f"--landmarks-focus-group-crops={group_crops!r}: GROUP=N with a landmark group, N >= 0")
+        cfg = FocusDataConfig(clips=clips, seed0=seed0, frames_per_clip=frames_per_clip, fast_frames=fast_frames,
+                              blur=(lo, hi), modes=tuple(m.strip() for m in modes.split(",") if m.strip()),
+                              truth_crops=truth_crops, group_truth_crops=pairs, extreme_crops=extreme_crops)
+    except (ValueError, InvalidArgumentError) as exc:
+        typer.echo(f"error: invalid --landmarks-focus-* option: {exc}", err=True)
+        raise typer.Exit(2) from None
+    return cache, cfg
+
+
 def _train_landmarks(
     out: Path, cache: Path, clips: int, frames_per_clip: int, seed0: int, steps: int, batch_size: int,
     max_minutes: float, seed: int, threads: int, say: Callable[[str], None], context_factor: int = 8,
     mode_balance: float = 1.0, init: Path | None = None, lr: float = 3e-3, extra: dict[str, Any] | None = None,
+    focus: tuple[Path, Any] | None = None,
 ) -> None:
     """Landmark point refiner stage: crops around the true landmarks and RinkNet's false points
     (the weights in ``out``, else the shipped ones) on freshly rendered full-resolution frames;
-    ``init`` fine-tunes the refiner in that folder instead of starting afresh, ``extra`` adds a
-    second cache (:func:`_extra_landmark_data`)."""
+    ``init`` fine-tunes the refiner in that folder instead of starting afresh (and keeps its
+    manifest's decoding), ``extra`` adds a second cache (:func:`_extra_landmark_data`), ``focus``
+    a failure-mode cache (:func:`_focus_landmark_data`)."""
     import torch
 
     from tasks.detection.landmark_point import LandmarkPointDecodeConfig
@@ -224,6 +286,7 @@ def _train_landmarks(
     rinknet_dir = out if (out / "rinknet.json").is_file() else MODELS_DIR
     detector = RinkNetDetector(rinknet_dir, num_threads=threads, refine=False, landmark_points=False)
     init_info: dict[str, Any] | None = None
+    init_manifest: dict[str, Any] = {}
     if init is not None:
         from tasks.detection.landmark_point import LANDMARK_POINT_WEIGHTS, load_point_manifest
 
@@ -250,6 +313,16 @@ def _train_landmarks(
                       "seed0": extra["seed0"], "modes": list(extra["modes"]), "frames": xdata.info.get("frames"),
                       "crops": len(xdata), "data_config": extra_cfg.cache_meta(),
                       "build_minutes": xdata.info.get("build_minutes")}
+    focus_info: dict[str, Any] | None = None
+    if focus is not None:
+        from tasks.detection.landmark_point_data import blur_summary, build_focus_cache
+
+        fdata = build_focus_cache(focus[0], focus[1], pcfg, detector, say)
+        say(f"focus landmark training set: {len(fdata)} crops from {fdata.info.get('frames')} frames")
+        parts.append(fdata)
+        focus_info = {"cache": str(focus[0]), **focus[1].meta(), "frames": fdata.info.get("frames"), "crops": len(fdata),
+                      "build_minutes": fdata.info.get("build_minutes"),
+                      "arena_blur_px": {m: blur_summary(fdata.info, (m,)) for m in ("panning", "zoom")}}
     train_data = LandmarkPointData.concat(parts)
     data_s = time.perf_counter() - t0
     say(f"landmark refiner training set: {len(train_data)} crops from {train_data.info.get('frames')} frames")
@@ -259,7 +332,7 @@ def _train_landmarks(
     net, log = train_landmark_points(train_data, cfg, net=net0, progress=say)
     info = {
         "rinknet_sha256": load_manifest(rinknet_dir)["sha256"],
-        "decode": asdict(LandmarkPointDecodeConfig()),
+        "decode": init_manifest.get("decode") or asdict(LandmarkPointDecodeConfig()),  # fine-tuning keeps init's decoding
         "training": {
             "command": "rinkflow train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
             "data_minutes": data_s / 60,
@@ -269,6 +342,7 @@ def _train_landmarks(
             "data": {"clips": clips, "frames_per_clip": frames_per_clip, "seed0": seed0,
                      "frames": data.info.get("frames"), "crops": len(data), "data_config": asdict(data_cfg)},
             **({"extra_data": extra_info} if extra_info is not None else {}),
+            **({"focus_data": focus_info} if focus_info is not None else {}),
             **({"init": init_info} if init_info is not None else {}),
             **{k: v for k, v in log.items() if k != "history"},
             "final_losses": log["history"][-1] if log["history"] else {},
