@@ -29,19 +29,21 @@ from benchmarks.velocity_pipeline import retrack_source, retrack_tag  # noqa: E4
 from tasks.tracking.crossing import CrossingConfig  # noqa: E402
 
 
+def _env_config(var: str, cls: Any) -> Any:
+    """``cls()`` with the overrides in environment variable ``var``: ``name=value`` pairs joined
+    by commas (bool fields: 1 / true; int fields: integers; others: floats); empty: the default."""
+    types = {f.name: str(f.type) for f in dataclasses.fields(cls)}
+    kw: dict[str, Any] = {}
+    for part in filter(None, (p.strip() for p in os.environ.get(var, "").split(","))):
+        k, _, v = part.partition("=")
+        k, t = k.strip(), types.get(k.strip(), "")
+        kw[k] = v.strip().lower() in ("1", "true") if t == "bool" else int(v) if t == "int" else float(v)
+    return cls(**kw)
+
+
 def crossing_config() -> CrossingConfig:
     """:class:`CrossingConfig` with the ``RINKFLOW_CROSSING`` overrides."""
-    spec = os.environ.get("RINKFLOW_CROSSING", "").strip()
-    if not spec:
-        return CrossingConfig()
-    types = {f.name: f.type for f in dataclasses.fields(CrossingConfig)}
-    kw: dict[str, Any] = {}
-    for part in spec.split(","):
-        k, _, v = part.partition("=")
-        k = k.strip()
-        t = str(types.get(k, ""))
-        kw[k] = v.strip().lower() in ("1", "true") if t == "bool" else int(v) if t == "int" else float(v)
-    return CrossingConfig(**kw)
+    return _env_config("RINKFLOW_CROSSING", CrossingConfig)
 
 
 def crossing_kw() -> dict[str, Any]:
@@ -72,13 +74,7 @@ def reid_use() -> Any:
     by commas, e.g. ``tracker_weight=0.3,merge_app_max=0.6``; default ``ReidUse()``)."""
     from tasks.tracking.reid import ReidUse
 
-    spec = os.environ.get("RINKFLOW_REID", "").strip()
-    types = {f.name: f.type for f in dataclasses.fields(ReidUse)}
-    kw: dict[str, Any] = {}
-    for part in filter(None, (p.strip() for p in spec.split(","))):
-        k, _, v = part.partition("=")
-        kw[k] = v.strip().lower() in ("1", "true") if str(types.get(k, "")) == "bool" else float(v)
-    return ReidUse(**kw)
+    return _env_config("RINKFLOW_REID", ReidUse)
 
 
 def reid_track_kw(entry: Path, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -136,14 +132,7 @@ def stature_config() -> Any:
     empty: the default config, stature off)."""
     from tasks.tracking.tracker import TrackerConfig
 
-    spec = os.environ.get("RINKFLOW_STATURE", "").strip()
-    types = {f.name: str(f.type) for f in dataclasses.fields(TrackerConfig)}
-    kw: dict[str, Any] = {}
-    for part in filter(None, (p.strip() for p in spec.split(","))):
-        k, _, v = part.partition("=")
-        k = k.strip()
-        kw[k] = int(v) if types.get(k) == "int" else float(v)
-    return TrackerConfig(**kw)
+    return _env_config("RINKFLOW_STATURE", TrackerConfig)
 
 
 def stature_kw() -> dict[str, Any]:
@@ -189,14 +178,7 @@ def split_config() -> Any:
     the default)."""
     from tasks.tracking.splitting import SplitConfig
 
-    spec = os.environ.get("RINKFLOW_SPLIT", "").strip()
-    types = {f.name: str(f.type) for f in dataclasses.fields(SplitConfig)}
-    kw: dict[str, Any] = {}
-    for part in filter(None, (p.strip() for p in spec.split(","))):
-        k, _, v = part.partition("=")
-        k = k.strip()
-        kw[k] = int(v) if types.get(k) == "int" else float(v)
-    return SplitConfig(**kw)
+    return _env_config("RINKFLOW_SPLIT", SplitConfig)
 
 
 def split_kw() -> dict[str, Any]:

@@ -272,15 +272,8 @@ def build_focus_cache(
         blurs[ccfg.camera] += [round(float(b), 2) for b in bl]
         if progress and (ci + 1) % 8 == 0:
             progress(f"landmark refiner focus data: clip {ci + 1}/{cfg.clips}, {sum(len(s) for s in sources)} crops")
-    data = LandmarkPointData(
-        np.concatenate(fines), np.concatenate(ctxs),
-        np.concatenate([lab[0] for lab in labels]).reshape(-1, 2).astype(np.float32),
-        np.concatenate([lab[1] for lab in labels]).astype(np.int64),
-        np.array([len(lab[0]) for lab in labels], np.int64),
-        np.concatenate([lab[2] for lab in labels]).reshape(-1, 2).astype(np.float32),
-        np.concatenate([lab[3] for lab in labels]).astype(np.int64),
-        np.array([len(lab[2]) for lab in labels], np.int64),
-        np.concatenate(mode), np.concatenate(sources),
+    data = LandmarkPointData.from_samples(
+        fines, ctxs, labels, mode, sources,
         {"cache_meta": meta, "frames": n_frames, "build_minutes": (time.perf_counter() - t_build) / 60,
          "arena_blur_px": blurs},
     )

@@ -1059,6 +1059,23 @@ class LandmarkPointData:
     source: npt.NDArray[np.int64]
     info: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def from_samples(cls, fines: Sequence[npt.NDArray[np.uint8]], ctxs: Sequence[npt.NDArray[np.uint8]],
+                     labels: Sequence[tuple[Any, ...]], mode: Sequence[npt.NDArray[np.int64]],
+                     sources: Sequence[npt.NDArray[np.int64]], info: dict[str, Any]) -> LandmarkPointData:
+        """A cache from per-frame sample batches (:func:`landmark_point_frame_samples`' crops,
+        its per-crop labels ``(points, groups, ignore points, ignore groups)``, modes, sources)."""
+        return cls(
+            np.concatenate(fines), np.concatenate(ctxs),
+            np.concatenate([lab[0] for lab in labels]).reshape(-1, 2).astype(np.float32),
+            np.concatenate([lab[1] for lab in labels]).astype(np.int64),
+            np.array([len(lab[0]) for lab in labels], np.int64),
+            np.concatenate([lab[2] for lab in labels]).reshape(-1, 2).astype(np.float32),
+            np.concatenate([lab[3] for lab in labels]).astype(np.int64),
+            np.array([len(lab[2]) for lab in labels], np.int64),
+            np.concatenate(mode), np.concatenate(sources), info,
+        )
+
     def __post_init__(self) -> None:
         self._p0 = np.concatenate([[0], np.cumsum(self.n_points)]).astype(np.int64)
         self._q0 = np.concatenate([[0], np.cumsum(self.n_ignore)]).astype(np.int64)
@@ -1245,15 +1262,8 @@ def build_landmark_point_cache(
             n_frames += 1
         if progress and (ci + 1) % 8 == 0:
             progress(f"landmark refiner data: clip {ci + 1}/{n_clips}, {sum(len(s) for s in sources)} crops")
-    data = LandmarkPointData(
-        np.concatenate(fines), np.concatenate(ctxs),
-        np.concatenate([lab[0] for lab in labels]).reshape(-1, 2).astype(np.float32),
-        np.concatenate([lab[1] for lab in labels]).astype(np.int64),
-        np.array([len(lab[0]) for lab in labels], np.int64),
-        np.concatenate([lab[2] for lab in labels]).reshape(-1, 2).astype(np.float32),
-        np.concatenate([lab[3] for lab in labels]).astype(np.int64),
-        np.array([len(lab[2]) for lab in labels], np.int64),
-        np.concatenate(mode), np.concatenate(sources),
+    data = LandmarkPointData.from_samples(
+        fines, ctxs, labels, mode, sources,
         {"cache_meta": meta, "frames": n_frames, "build_minutes": (time.perf_counter() - t_build) / 60},
     )
     data.save(path)
