@@ -442,7 +442,7 @@ CONTEXT_DETECTORS = ("off", "v3", "check")
 
 def context_collect(
     mode: str, clips: int, frames_per_clip: int, seed0: int, threads: int, model_dir: Path | None = None,
-    points_dir: Path | None = None, n_context: int = 90, log: Any = None,
+    points_dir: Path | None = None, n_context: int = 90, log: Any = None, keep_images: bool = False,
 ) -> list[dict[str, Any]]:
     """Each eval clip of ``mode`` run as the pipeline runs a chunk: its first ``n_context``
     frames rendered in order, the detector's view for one video (``for_video()``) over them in
@@ -450,7 +450,10 @@ def context_collect(
     Per clip: the landmarks of every frame by detector (``off`` / ``v3`` / ``check``, see
     :data:`CONTEXT_CHECK`), the refiner's weak peaks (≥ 0.05), the registrations, the truth at
     the sampled frames (the isolated benchmark's ``frames_per_clip`` frames of the clip) and, for
-    the sanity check, the detector's output on each clip's first frame run alone."""
+    the sanity check, the detector's output on each clip's first frame run alone. Also per frame
+    the check's camera fit (``fit_H``) and, with ``keep_images`` (Round 10), the sampled frames
+    as PNG bytes and their truth landmark names (post-hoc per-frame steps such as
+    :func:`tasks.detection.circle_extremes.refine_circle_extremes`)."""
     from tasks.detection.landmark_point import LandmarkPointDecodeConfig, load_point_manifest
     from tasks.homography.interframe import InterframeTracker, static_mask
     from tasks.rink import LANDMARK_GROUPS
@@ -467,7 +470,8 @@ def context_collect(
         det = det0.for_video()
         tracker = InterframeTracker()
         rec: dict[str, Any] = {"seed": cfg.seed, "mode": mode, "sample": sample, "truth": {}, "inter": [],
-                               **{k: [] for k in (*CONTEXT_DETECTORS, "weak")}, "cpu_detect_s": 0.0, "cpu_register_s": 0.0}
+                               **{k: [] for k in (*CONTEXT_DETECTORS, "weak", "fit_H")}, "cpu_detect_s": 0.0, "cpu_register_s": 0.0,
+                               "images": {}, "truth_names": {}}
         prev_mask = None
         for b0 in range(0, n, det.batch_size):
             imgs = []
@@ -477,6 +481,9 @@ def context_collect(
                 if k in sample:
                     *_, pts, grp = truth_labels(ft, 1.0, 1.0)
                     rec["truth"][k] = (pts, [LANDMARK_GROUPS[g] for g in grp])
+                    rec["truth_names"][k] = [str(x) for x in np.asarray(ft.lm_name)[np.asarray(ft.lm_visible, bool)]]
+                    if keep_images:
+                        rec["images"][k] = cv2.imencode(".png", img)[1].tobytes()
                 if k == 0:  # sanity: the first frame alone, fresh state (nothing carried over)
                     rec["alone0"] = det0.for_video().detect_all([img.copy()])[1][0]
             t = time.process_time()
@@ -487,6 +494,7 @@ def context_collect(
                 rec["v3"].append(r.unchecked)
                 rec["check"].append(lm)
                 rec["weak"].append(r.weak)
+                rec["fit_H"].append(getattr(r, "fit_H", None))
             t = time.process_time()
             for img, d in zip(imgs, persons, strict=True):
                 g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -547,6 +555,101 @@ def context_score(
     return res
 
 
+#: Round 10 candidates: the check's output with the faceoff-circle extremes measured on the arc
+#: (:func:`tasks.detection.circle_extremes.refine_circle_extremes`), by name → config overrides
+EXTREME_VARIANTS: dict[str, dict[str, Any]] = {
+    "extremes v2 (CircleExtremeConfig defaults: adds on circles >= 110 px)": {},
+    "extremes v1 (adds on every circle)": {"add_min_radius_px": 0.0},
+    "extremes, move only (add=False)": {"add": False},
+    "extremes v2b (the step only on circles >= 110 px)": {"min_radius_px": 110.0},
+}
+EXTREME_SUFFIXES = ("_inner", "_outer", "_centreward", "_endward")
+
+
+def is_circle_extreme(name: str) -> bool:
+    """Whether a landmark name is a faceoff-circle extreme (``circle_<x>_<y>_<which>``)."""
+    return name.startswith("circle_") and name.endswith(EXTREME_SUFFIXES)
+
+
+def extremes_points(clips: list[dict[str, Any]], overrides: dict[str, Any]) -> tuple[dict[tuple[int, int], Any], float]:
+    """The ``check`` detector's points at the sampled frames of context clips (collected with
+    ``--context-images``) after :func:`refine_circle_extremes` with the frame's own camera fit
+    (the check's, ``fit_H``) and ``CircleExtremeConfig(**overrides)``: exactly what
+    ``LandmarkPointDecodeConfig(circle_extremes=True)`` outputs, as the step is per frame and
+    feeds nothing forward. Returns {(seed, frame): points} and the step's CPU ms per frame."""
+    from tasks.detection.circle_extremes import CircleExtremeConfig, refine_circle_extremes
+
+    cfg = CircleExtremeConfig(**overrides)
+    out: dict[tuple[int, int], Any] = {}
+    cpu, n = 0.0, 0
+    for c in clips:
+        if not c.get("images"):
+            raise SystemExit(f"context clip {c['seed']} has no images: collect with --context-images")
+        for k in c["sample"]:
+            lm, H = c["check"][k], c["fit_H"][k]
+            if H is not None:
+                img = cv2.imdecode(np.frombuffer(c["images"][k], np.uint8), cv2.IMREAD_COLOR)
+                t = time.process_time()
+                lm = refine_circle_extremes(img, lm, H, c["rink"], cfg)
+                cpu += time.process_time() - t
+            n += 1
+            out[(c["seed"], k)] = lm
+    return out, 1000 * cpu / max(n, 1)
+
+
+def extreme_hit_rates(clips: list[dict[str, Any]], points: dict[tuple[int, int], Any], tol_px: float = 3.0) -> dict[str, Any]:
+    """≤ ``tol_px`` hit rate (the one-to-one matching of the landmark score) of the visible
+    circle extremes at the sampled frames, by mode and extreme (``inner`` …), and of the other
+    landmarks; ``points``: {(seed, frame): LandmarkDetections}."""
+    from tasks.detection.metrics import match_landmarks
+
+    acc: dict[str, dict[str, list[bool]]] = {}
+    for c in clips:
+        for k in c["sample"]:
+            uv, g = c["truth"][k]
+            err, _ = match_landmarks(points[(c["seed"], k)], uv, g, tol_px)
+            for nm, e in zip(c["truth_names"][k], err, strict=True):
+                key = next((x[1:] for x in EXTREME_SUFFIXES if is_circle_extreme(nm) and nm.endswith(x)), "other")
+                acc.setdefault(c["mode"], {}).setdefault(key, []).append(bool(np.isfinite(e)))
+    return {m: {k: {"n": len(v), "hit": float(np.mean(v))} for k, v in d.items()} for m, d in acc.items()}
+
+
+def context_extremes_report(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Scores of the ``check`` detector and of each circle-extreme variant at the sampled frames:
+    per mode and ``all``, ≤3 / ≤5 px and precision, plus hit rates by extreme name."""
+    from tasks.detection.metrics import landmark_scores as scores
+
+    base = {(c["seed"], k): c["check"][k] for c in clips for k in c["sample"]}
+    runs = {"check (default)": (base, 0.0)}
+    for name, ov in variants.items():
+        runs[name] = extremes_points(clips, ov)
+    rep: dict[str, Any] = {}
+    for name, (pts, ms) in runs.items():
+        r: dict[str, Any] = {"step_cpu_ms_per_frame": ms, "by_name": extreme_hit_rates(clips, pts)}
+        for mode in (*MODES, "all"):
+            cs = [c for c in clips if mode in ("all", c["mode"])]
+            p = [pts[(c["seed"], k)] for c in cs for k in c["sample"]]
+            t = [c["truth"][k] for c in cs for k in c["sample"]]
+            r[mode] = {"3px": scores(p, t, 3.0), "5px": scores(p, t, 5.0)}
+        rep[name] = r
+    return rep
+
+
+def print_extremes_report(rep: dict[str, Any]) -> None:
+    print("| mode | variant | ≤3 px | ≤5 px | precision@3 px | extremes ≤3 px (inner / outer / centreward / endward) | step ms/frame |")
+    print("|---|---|---|---|---|---|---|")
+    for mode in (*MODES, "all"):
+        for name, r in rep.items():
+            a, b = r[mode]["3px"], r[mode]["5px"]
+            if mode == "all":
+                ex, ms = "", f"{r['step_cpu_ms_per_frame']:.1f}"
+            else:
+                bn = r["by_name"].get(mode, {})
+                ex = " / ".join(f"{bn[w]['hit']:.3f} ({bn[w]['n']})" if w in bn else "-" for w in ("inner", "outer", "centreward", "endward"))
+                ms = ""
+            print(f"| {mode} | {name} | {a['recall']:.3f} | {b['recall']:.3f} | {a['precision']:.3f} | {ex} | {ms} |")
+
+
 def context_sanity(clips: list[dict[str, Any]]) -> dict[str, Any]:
     """Frame 0 of each clip (nothing carried over): the context run's check-detector output vs
     the same frame run alone, scored the same way, and the largest point difference."""
@@ -603,7 +706,8 @@ def context_main(args: Any) -> None:
             continue
         t = time.perf_counter()
         clips[mode] = context_collect(mode, args.clips_per_mode, args.frames_per_clip, args.seed0, args.threads,
-                                      args.model_dir, args.landmark_points_dir, args.context, log=sys.stderr)
+                                      args.model_dir, args.landmark_points_dir, args.context, log=sys.stderr,
+                                      keep_images=args.context_images)
         print(f"{mode}: {len(clips[mode])} clips in {time.perf_counter() - t:.0f}s", file=sys.stderr)
         if args.context_cache:
             args.context_cache.parent.mkdir(parents=True, exist_ok=True)
@@ -621,6 +725,14 @@ def context_main(args: Any) -> None:
                              "register": 1000 * sum(c["cpu_register_s"] for c in every) / nfr},
         "variants": {},
     }
+    if args.context_variants == "extremes":
+        rep = context_extremes_report(every, EXTREME_VARIANTS)
+        print_extremes_report(rep)
+        report["variants"] = rep
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(report, indent=2, default=str))
+        return
     locs: dict[Any, Any] = {}
     for name, (d, after) in context_variants(args.context_variants).items():
         report["variants"][name] = {"detector": d, "after": None if after is None else str(after),
@@ -669,8 +781,11 @@ def main() -> None:
     ap.add_argument("--context-cache", type=Path, default=None, help="pickle of the context runs (reused; --context)")
     ap.add_argument("--context-collect-only", action="store_true",
                     help="only run (and cache) the context clips; score nothing (held-out sets before their one look)")
-    ap.add_argument("--context-variants", choices=("base", "tune", "final"), default="base",
-                    help="detector / after-localisation step pairs scored (--context)")
+    ap.add_argument("--context-images", action="store_true",
+                    help="keep the sampled frames (PNG) in the context cache (Round 10: circle extremes scored post hoc)")
+    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes"), default="base",
+                    help="detector / after-localisation step pairs scored (--context); extremes (Round 10): the default "
+                         "detector (check) vs its circle extremes measured on the arc (needs --context-images caches)")
     args = ap.parse_args()
     import torch
 

@@ -105,6 +105,15 @@ class LandmarkPointDecodeConfig:
         weak_threshold: when set (Round 8), :meth:`LandmarkPointRefiner.refine` also keeps, per
             frame, the refiner peaks ≥ this that are not among its points (``last_records``), for
             the step after localisation (:mod:`tasks.homography.landmarks_after`). None: off.
+        circle_extremes: when True (Round 10, needs ``geometry_threshold``), after the check the
+            faceoff-circle extremes are measured on the painted arc
+            (:func:`tasks.detection.circle_extremes.refine_circle_extremes`: the arc's ridge in the
+            image, the point where its tangent meets the vanishing point of the rink axis; only
+            that direction comes from the check's camera fit). False: off.
+        circle_extremes_options: overrides of
+            :class:`~tasks.detection.circle_extremes.CircleExtremeConfig` for that step, e.g.
+            ``{"add": false}`` (only move detections, add none) or ``{"min_move_px": 1.0}`` (a JSON
+            object or list of pairs in the manifest).
     """
 
     candidate_threshold: float = 0.15
@@ -128,6 +137,8 @@ class LandmarkPointDecodeConfig:
     geometry_drop_px: float | None = None
     geometry_cold_start: bool = False
     weak_threshold: float | None = None
+    circle_extremes: bool = False
+    circle_extremes_options: tuple[tuple[str, Any], ...] = ()
 
     def group_thresholds(self) -> FloatArray:
         """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
@@ -137,6 +148,18 @@ class LandmarkPointDecodeConfig:
         return t
 
     def __post_init__(self) -> None:
+        opts = self.circle_extremes_options
+        items = opts.items() if isinstance(opts, dict) else opts
+        opts_norm = tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in items))
+        object.__setattr__(self, "circle_extremes_options", opts_norm)
+        if opts_norm:
+            from tasks.detection.circle_extremes import CircleExtremeConfig
+
+            kw: dict[str, Any] = dict(opts_norm)
+            try:
+                CircleExtremeConfig(**kw)
+            except TypeError as exc:
+                raise InvalidArgumentError("circle_extremes_options", dict(opts_norm), "fields of CircleExtremeConfig") from exc
         norm = group_values("group_threshold", self.group_threshold, float)
         object.__setattr__(self, "group_threshold", norm)
         for _g, t in norm:
@@ -214,13 +237,15 @@ def crop_centres(
     uv, sc = uv[ok], sc[ok]
     covered = np.zeros(len(uv), bool)
     centres: list[tuple[int, int]] = []
+    ux, uy = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])  # per axis: max(|du|, |dv|) <= t
+    half = cover_px / 2
     for i in np.argsort(-sc, kind="stable"):
         if covered[i]:
             continue
-        near = ~covered & (np.abs(uv - uv[i]).max(axis=1) <= cover_px / 2)
+        near = ~covered & (np.abs(ux - ux[i]) <= half) & (np.abs(uy - uy[i]) <= half)
         c = np.round(uv[near].mean(axis=0))
         centres.append((int(c[0]), int(c[1])))
-        covered |= np.abs(uv - c).max(axis=1) <= cover_px
+        covered |= (np.abs(ux - c[0]) <= cover_px) & (np.abs(uy - c[1]) <= cover_px)
         covered[i] = True
         if len(centres) >= max_crops:
             break
@@ -249,9 +274,85 @@ def extract_point_crops(
     side = crop_side_px(crop, frame.shape[1])
     fine_reg = point_regions(centres, side)
     ctx_reg = point_regions(centres, side * context_factor)
-    fine = extract_crops(frame, fine_reg, (crop, crop))
-    ctx = extract_crops(frame, ctx_reg, (crop, crop))
+    integral: list[npt.NDArray[np.int32]] = []  # the frame's integral image, made once when needed
+    fine = area_crops(frame, fine_reg, crop, integral)
+    ctx = area_crops(frame, ctx_reg, crop, integral)
     return fine, ctx, fine_reg
+
+
+#: block size k → whether :func:`block_mean_crops` reproduces ``cv2.resize(INTER_AREA)`` bit
+#: for bit on this OpenCV build (checked once per process, see :func:`_block_mean_exact`)
+_BLOCK_MEAN_EXACT: dict[int, bool] = {}
+
+
+def block_mean_crops(
+    integral: npt.NDArray[np.int32], regions: npt.NDArray[np.int64], k: int, n: int
+) -> npt.NDArray[np.uint8]:
+    """Crops (C, n, n, ch) uint8: the means of k×k pixel blocks of square windows ``regions``
+    (C, 4) of side ``k * n`` (pixels beyond the image count as black), from ``integral``
+    (H+1, W+1, ch) int32 — ``cv2.integral`` of the (H, W, ch) uint8 frame. The mean is rounded as
+    OpenCV's integer-factor area resize rounds it (float32 ``sum * (1/k²)``, to nearest even),
+    so the crops equal :func:`tasks.detection.refine.extract_crops`'s where
+    :func:`_block_mean_exact` holds for ``k``."""
+    reg = np.asarray(regions, np.int64).reshape(-1, 4)
+    H, W = integral.shape[0] - 1, integral.shape[1] - 1
+    steps = np.arange(n + 1, dtype=np.int64) * k
+    ys = np.clip(reg[:, 1:2] + steps, 0, H)  # (C, n + 1) block edges, clipped to the image
+    xs = np.clip(reg[:, 0:1] + steps, 0, W)
+    g = integral[ys[:, :, None], xs[:, None, :]]  # (C, n + 1, n + 1, ch)
+    sums = g[:, 1:, 1:] - g[:, :-1, 1:] - g[:, 1:, :-1] + g[:, :-1, :-1]
+    mean = np.multiply(sums, np.float32(1.0 / (k * k)), dtype=np.float32)
+    return np.rint(mean, out=mean).astype(np.uint8)
+
+
+def _block_mean_exact(k: int) -> bool:
+    """Whether :func:`block_mean_crops` equals ``cv2.resize(..., INTER_AREA)`` for block size ``k``
+    on a random image (both rounding ties and the saturation at 255 occur in it)."""
+    if k not in _BLOCK_MEAN_EXACT:
+        import cv2
+
+        n = 16
+        img = np.random.default_rng(k).integers(0, 256, (k * n + 2, k * n + 3, 3), dtype=np.uint8)
+        img[:k, :] = 255
+        ref = cv2.resize(np.ascontiguousarray(img[1 : 1 + k * n, 2 : 2 + k * n]), (n, n), interpolation=cv2.INTER_AREA)
+        got = block_mean_crops(np.asarray(cv2.integral(img), np.int32), np.array([[2, 1, 2 + k * n, 1 + k * n]]), k, n)[0]
+        _BLOCK_MEAN_EXACT[k] = bool(np.array_equal(ref, got))
+    return _BLOCK_MEAN_EXACT[k]
+
+
+def area_crops(
+    frame: Frame, regions: npt.NDArray[np.int64], crop: int, integral: list[npt.NDArray[np.int32]] | None = None
+) -> npt.NDArray[np.uint8]:
+    """:func:`tasks.detection.refine.extract_crops` of square ``regions`` (C, 4) to (C, crop,
+    crop, 3), the same pixels, faster where the window side is a whole multiple k of ``crop``
+    (the refiner's crops at 1280 px wide: k = 1, plain copies; context k = 8): block means over
+    the frame's integral image (``integral``: an empty list to fill, or holding it, so that several
+    calls on one frame share it) instead of one resize per crop. Other sizes: ``extract_crops``."""
+    reg = np.asarray(regions, np.int64).reshape(-1, 4)
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+        raise LandmarkPointError(f"area_crops: frame must be (H, W, 3) uint8; got {frame.shape} {frame.dtype}")
+    sides = np.concatenate([reg[:, 2] - reg[:, 0], reg[:, 3] - reg[:, 1]])
+    side = int(sides[0]) if len(sides) else 0
+    if not len(reg) or not (sides == side).all() or side < crop or side % crop:
+        return extract_crops(frame, reg, (crop, crop))
+    k = side // crop
+    if k == 1:  # same size: the window's pixels (black beyond the image)
+        H, W = frame.shape[:2]
+        out = np.zeros((len(reg), crop, crop, 3), np.uint8)
+        for i, (x0, y0, x1, y1) in enumerate(reg.tolist()):
+            ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+            if ix1 > ix0 and iy1 > iy0:
+                out[i, iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0] = frame[iy0:iy1, ix0:ix1]
+        return out
+    if not _block_mean_exact(k) or frame.shape[0] * frame.shape[1] * 255 >= 2**31:  # int32 sums
+        return extract_crops(frame, reg, (crop, crop))
+    if integral is None:
+        integral = []
+    if not integral:
+        import cv2
+
+        integral.append(np.asarray(cv2.integral(np.ascontiguousarray(frame)), np.int32))
+    return block_mean_crops(integral[0], reg, k, crop)
 
 
 # --- decoding ------------------------------------------------------------------------------
@@ -263,32 +364,41 @@ def nms_points(uv: npt.ArrayLike, score: npt.ArrayLike, group: npt.ArrayLike, ra
     p = np.asarray(uv, np.float64).reshape(-1, 2)
     s = np.asarray(score, np.float64).reshape(-1)
     g = np.asarray(group).reshape(-1)
-    kept: list[int] = []
-    for i in np.argsort(-s, kind="stable"):
-        k = np.asarray(kept, np.int64)
-        if len(k) and bool(((g[k] == g[i]) & (np.hypot(*(p[k] - p[i]).T) <= radius)).any()):
-            continue
-        kept.append(int(i))
-    return np.asarray(kept, np.int64)
+    order = np.argsort(-s, kind="stable")
+    keep = np.zeros(len(s), bool)
+    for grp in np.unique(g):  # groups are independent: greedy per group, in score order
+        idx = order[g[order] == grp]
+        qx, qy = p[idx, 0], p[idx, 1]
+        # pairwise distances at once for a small group, else one row per kept point
+        close = np.hypot(qx[:, None] - qx[None, :], qy[:, None] - qy[None, :]) <= radius if len(idx) <= 512 else None
+        suppressed = np.zeros(len(idx), bool)
+        for a in range(len(idx)):
+            if not suppressed[a]:  # kept: it suppresses its group's points within the radius
+                keep[idx[a]] = True
+                suppressed |= close[a] if close is not None else np.hypot(qx[a] - qx, qy[a] - qy) <= radius
+    return order[keep[order]].astype(np.int64)
 
 
-def decode_crops(
-    heat: npt.ArrayLike,
-    offset: npt.ArrayLike,
-    regions: npt.ArrayLike,
-    crop: int,
-    config: LandmarkPointDecodeConfig,
-    image_w: int,
-    anchors: LandmarkDetections | None = None,
-) -> LandmarkDetections:
-    """One frame's refiner outputs → points in frame pixels.
+@dataclass(frozen=True)
+class CropPeaks:
+    """One frame's refiner peaks at or above a per-group floor, in the crops' interiors
+    (:func:`crop_peaks`): decoded once and shared by the decodes at higher thresholds
+    (:func:`decode_crops`' ``peaks``). In ``np.nonzero`` order of (crop, group, row, column).
 
-    heat: (C, G, n, n) peak-masked scores; offset: (C, 2, n, n) sub-cell offsets (cells, from
-    the cell's corner); regions: (C, 4) the fine windows (:func:`point_regions`); crop: the
-    network's crop side (the output stride is ``crop / n``). Peaks ≥ ``config.threshold`` farther
-    than ``interior_px`` from the crop edge, per-group NMS at ``nms_px`` across crops.
-    ``group_threshold`` overrides the threshold per group; with ``corroborated_threshold`` set,
-    weaker peaks (≥ it) are kept within ``corroborate_px`` of an ``anchors`` point of their group."""
+    Attributes:
+        uv: (N, 2) float64 frame pixels; score: (N,) float32 heat; group: (N,) group indices;
+        floor: (G,) the per-group floor they were taken at.
+    """
+
+    uv: FloatArray
+    score: npt.NDArray[np.float32]
+    group: npt.NDArray[np.intp]
+    floor: FloatArray
+
+
+def _check_crop_outputs(
+    heat: npt.ArrayLike, offset: npt.ArrayLike, regions: npt.ArrayLike
+) -> tuple[npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[np.int64]]:
     hm = np.asarray(heat)
     off = np.asarray(offset)
     reg = np.asarray(regions, np.int64).reshape(-1, 4)
@@ -301,28 +411,70 @@ def decode_crops(
     for name, a in (("heat", hm), ("offset", off)):
         if not np.issubdtype(a.dtype, np.floating):
             raise LandmarkPointError(f"decode_crops: {name} must be a float array, got dtype {a.dtype}")
-    px = image_w / 1280.0
+    return hm, off, reg
+
+
+def crop_peaks(
+    heat: npt.ArrayLike, offset: npt.ArrayLike, regions: npt.ArrayLike, crop: int, floor: npt.ArrayLike,
+    interior_px: float,
+) -> CropPeaks:
+    """The cells of ``heat`` (C, G, n, n) ≥ ``floor`` (G,) of their group whose decoded position
+    (``offset`` (C, 2, n, n), crop pixels) lies farther than ``interior_px`` from the crop edge,
+    mapped to frame pixels through ``regions`` (C, 4) (see :func:`decode_crops`)."""
+    hm, off, reg = _check_crop_outputs(heat, offset, regions)
+    low = np.asarray(floor, np.float64).reshape(-1)
     n = hm.shape[2]
     stride = crop / n
-    thr = config.group_thresholds()
-    low = thr.copy()
-    use_anchors = config.corroborated_threshold is not None and anchors is not None and len(anchors) > 0
-    if use_anchors:
-        low = np.minimum(low, float(config.corroborated_threshold or 0.0))
     c, g, iy, ix = np.nonzero(hm >= low[None, :, None, None])
-    if len(c) == 0:
-        return LandmarkDetections.empty()
     uc = (ix + off[c, 0, iy, ix]) * stride  # crop pixels
     vc = (iy + off[c, 1, iy, ix]) * stride
-    margin = config.interior_px  # crop pixels are pixels at the 1280-px scale
+    margin = interior_px  # crop pixels are pixels at the 1280-px scale
     inner = (uc >= margin) & (uc < crop - margin) & (vc >= margin) & (vc < crop - margin)
     c, g, iy, ix, uc, vc = c[inner], g[inner], iy[inner], ix[inner], uc[inner], vc[inner]
     side = (reg[c, 2] - reg[c, 0]).astype(np.float64)
     u = reg[c, 0] + uc * side / crop
     v = reg[c, 1] + vc * side / crop
-    score = hm[c, g, iy, ix].astype(np.float32)
+    uv = np.stack([u, v], axis=1).reshape(-1, 2)
+    return CropPeaks(uv, hm[c, g, iy, ix].astype(np.float32), g, low)
+
+
+def decode_crops(
+    heat: npt.ArrayLike,
+    offset: npt.ArrayLike,
+    regions: npt.ArrayLike,
+    crop: int,
+    config: LandmarkPointDecodeConfig,
+    image_w: int,
+    anchors: LandmarkDetections | None = None,
+    peaks: CropPeaks | None = None,
+) -> LandmarkDetections:
+    """One frame's refiner outputs → points in frame pixels.
+
+    heat: (C, G, n, n) peak-masked scores; offset: (C, 2, n, n) sub-cell offsets (cells, from
+    the cell's corner); regions: (C, 4) the fine windows (:func:`point_regions`); crop: the
+    network's crop side (the output stride is ``crop / n``). Peaks ≥ ``config.threshold`` farther
+    than ``interior_px`` from the crop edge, per-group NMS at ``nms_px`` across crops.
+    ``group_threshold`` overrides the threshold per group; with ``corroborated_threshold`` set,
+    weaker peaks (≥ it) are kept within ``corroborate_px`` of an ``anchors`` point of their group.
+    ``peaks``: :func:`crop_peaks` of the same outputs and ``config.interior_px`` at a floor no
+    higher than this decode's thresholds (the same result, without decoding the heat again)."""
+    hm, off, reg = _check_crop_outputs(heat, offset, regions)
+    px = image_w / 1280.0
+    thr = config.group_thresholds()
+    low = thr.copy()
+    use_anchors = config.corroborated_threshold is not None and anchors is not None and len(anchors) > 0
+    if use_anchors:
+        low = np.minimum(low, float(config.corroborated_threshold or 0.0))
+    sel: Any = slice(None)
+    if peaks is None or len(peaks.floor) != len(low) or not (peaks.floor <= low).all():
+        peaks = crop_peaks(hm, off, reg, crop, low, config.interior_px)
+    else:  # shared peaks at a lower floor (float32 heat: the same test as ``hm >= low``)
+        sel = np.flatnonzero(peaks.score >= low[peaks.group])
+    g = peaks.group[sel]
+    if len(g) == 0:
+        return LandmarkDetections.empty()
+    uv, score = peaks.uv[sel], peaks.score[sel]
     groups = np.asarray(LANDMARK_GROUPS)[g]
-    uv = np.stack([u, v], axis=1)
     ok = score >= thr[g]
     if use_anchors and anchors is not None and not ok.all():
         weak = np.flatnonzero(~ok)
@@ -557,11 +709,14 @@ class RefinerRecord:
         first: its input points (RinkNet's, after the geometry pass).
         unchecked: its points before the geometric check (= its output without the check).
         weak: refiner peaks ≥ ``weak_threshold`` that are not refiner points (empty when off).
+        fit_H: (3, 3) image→rink homography of the geometric check's fit of this frame (None
+            when the check is off or found no acceptable fit).
     """
 
     first: LandmarkDetections
     unchecked: LandmarkDetections
     weak: LandmarkDetections
+    fit_H: npt.NDArray[np.float64] | None = None
 
 
 class LandmarkPointRefiner:
@@ -679,17 +834,29 @@ class LandmarkPointRefiner:
         for f, inp, rg in zip(frames, inputs, regs, strict=True):
             e = s + len(rg)
             W = f.shape[1]
-            refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, cfg, W, self.anchors(inp))
-            merged = unchecked = merge_points(inp.first, refined, rg, cfg, W)
             # the weak peaks, decoded once at the lower of the two thresholds that need them
             lows = [t for t in (cfg.geometry_threshold, cfg.weak_threshold) if t is not None]
-            allweak = self._weak(refined, heat[s:e], off[s:e], rg, W, min(lows)) if lows else LandmarkDetections.empty()
+            # the heat's peaks, decoded once at the lowest threshold of the decodes below
+            peaks = crop_peaks(heat[s:e], off[s:e], rg, self.crop, np.minimum(cfg.group_thresholds(), min(
+                [*lows, *([cfg.corroborated_threshold] if cfg.corroborated_threshold is not None else []), 1.0])),
+                cfg.interior_px) if heat.dtype == np.float32 else None
+            refined = decode_crops(heat[s:e], off[s:e], rg, self.crop, cfg, W, self.anchors(inp), peaks)
+            merged = unchecked = merge_points(inp.first, refined, rg, cfg, W)
+            allweak = self._weak(refined, heat[s:e], off[s:e], rg, W, min(lows), peaks) if lows \
+                else LandmarkDetections.empty()
+            fit_H = None
             if cfg.geometry_threshold is not None:
                 merged = self._geometry(merged, allweak[np.flatnonzero(allweak.score >= cfg.geometry_threshold)], inp,
                                         (W, f.shape[0]))
+                fit_H = self._prev_fit_H
+                if cfg.circle_extremes and fit_H is not None:
+                    from tasks.detection import circle_extremes as ce
+
+                    merged = ce.refine_circle_extremes(f, merged, fit_H,
+                                                       config=ce.CircleExtremeConfig(**dict(cfg.circle_extremes_options)))
             weak = LandmarkDetections.empty() if cfg.weak_threshold is None else \
                 allweak[np.flatnonzero(allweak.score >= cfg.weak_threshold)]
-            records.append(RefinerRecord(inp.first, unchecked, weak))
+            records.append(RefinerRecord(inp.first, unchecked, weak, fit_H))
             out.append(merged)
             s = e
         self.last_records = records
@@ -697,15 +864,15 @@ class LandmarkPointRefiner:
 
     def _weak(
         self, refined: LandmarkDetections, heat: npt.NDArray[np.float32], off: npt.NDArray[np.float32],
-        regions: npt.NDArray[np.int64], image_w: int, threshold: float,
+        regions: npt.NDArray[np.int64], image_w: int, threshold: float, peaks: CropPeaks | None = None,
     ) -> LandmarkDetections:
         """The refiner peaks ≥ ``threshold`` of one frame that are not (within ``nms_px`` of a
-        same-group) refiner point."""
+        same-group) refiner point (``peaks``: see :func:`decode_crops`)."""
         from dataclasses import replace
 
         cfg = self.config
         low = replace(cfg, threshold=threshold, group_threshold=(), corroborated_threshold=None)
-        allp = decode_crops(heat, off, regions, self.crop, low, image_w)
+        allp = decode_crops(heat, off, regions, self.crop, low, image_w, peaks=peaks)
         px = image_w / 1280.0
         if not len(allp) or not len(refined):
             return allp

@@ -16,7 +16,7 @@ import copy
 import hashlib
 import json
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -368,7 +368,8 @@ class RinkNetDetector:
         landmark_points_dir: folder with ``landmarks.json`` (default: ``model_dir`` when it holds
             one, else the shipped ``models/``); a missing or corrupt file raises :class:`ModelError`.
         landmark_points_config: :class:`~tasks.detection.landmark_point.LandmarkPointDecodeConfig`
-            (default: the manifest's).
+            (default: the manifest's), or a mapping of its fields that override the manifest's
+            (how a pipeline config's ``detector_options`` sets them, e.g. ``{"cover_px": 26}``).
         landmark_after: the step after localisation (Round 8,
             :mod:`tasks.homography.landmarks_after`): the flows' chunk stage adds the refiner's weak
             peaks that the chunk's homography confirms to the landmarks it stores. ``True``: its
@@ -436,9 +437,18 @@ class RinkNetDetector:
             if landmark_points_dir is None:
                 own_lp = Path(model_dir) / LANDMARK_POINT_MANIFEST if model_dir is not None else None
                 landmark_points_dir = own_lp.parent if own_lp is not None and own_lp.is_file() else MODELS_DIR
+            overrides = dict(landmark_points_config) if isinstance(landmark_points_config, Mapping) else None
             self.landmark_points = LandmarkPointRefiner(
-                landmark_points_dir, num_threads=num_threads, config=landmark_points_config
+                landmark_points_dir, num_threads=num_threads, config=None if overrides is not None else landmark_points_config
             )
+            if overrides:
+                from dataclasses import replace as _replace_lp
+
+                try:
+                    self.landmark_points.config = _replace_lp(self.landmark_points.config, **overrides)
+                except TypeError as exc:
+                    raise InvalidArgumentError("landmark_points_config", overrides,
+                                               "fields of LandmarkPointDecodeConfig") from exc
         self.landmark_after: Any = None
         if landmark_after == "default":  # on with the refiner, off without it
             landmark_after = True if self.landmark_points is not None else None
