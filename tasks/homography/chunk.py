@@ -22,6 +22,15 @@ from tasks.rink import NHL, RinkTemplate
 
 FloatArray = npt.NDArray[np.float64]
 
+#: inliers closer than this (px at 1280 px wide) count as one point (Round 10, see
+#: :attr:`MeasureConfig.min_distinct_px`); the chunk stage's default measurement settings
+DISTINCT_PX = 30.0
+CHUNK_MEASURE_CONFIG = MeasureConfig(min_distinct_px=DISTINCT_PX)
+#: the optical axis meets the ice at most this far behind the near boards / beyond the ends
+#: (Round 10, :attr:`CameraPrior.aim_margin_m`); the chunk stage's default camera prior
+AIM_MARGIN_M = 6.0
+CHUNK_PRIOR = CameraPrior(aim_margin_m=AIM_MARGIN_M)
+
 
 @dataclass(frozen=True)
 class ChunkLocalisation:
@@ -54,8 +63,8 @@ def localize_chunk(
     masks: Sequence[npt.NDArray[np.generic] | None] | None = None,
     prev_gray: npt.NDArray[np.generic] | None = None,
     prev_H: npt.ArrayLike | None = None,
-    prior: CameraPrior = CameraPrior(),
-    measure_config: MeasureConfig = MeasureConfig(),
+    prior: CameraPrior = CHUNK_PRIOR,
+    measure_config: MeasureConfig = CHUNK_MEASURE_CONFIG,
     interframe_config: InterframeConfig = InterframeConfig(),
     max_carry_frames: int = 300,
     cold_start_every: int = 15,
@@ -73,6 +82,13 @@ def localize_chunk(
         masks: optional (F,) static-scene masks (nonzero = static), e.g. from
             :func:`tasks.homography.interframe.static_mask` on the person boxes.
         prev_gray / prev_H: the previous chunk's last frame and homography, when known.
+        measure_config: the per-frame fit's settings; the default :data:`CHUNK_MEASURE_CONFIG`
+            counts inliers closer than :data:`DISTINCT_PX` as one point (Round 10: clusters of
+            duplicate circle-point detections made 4-point fits of 3 physical points at the
+            wrong place on the rink); ``MeasureConfig()`` is the behaviour before Round 10.
+        prior: the broadcast-camera prior; the default :data:`CHUNK_PRIOR` also demands that
+            the optical axis meet the ice within :data:`AIM_MARGIN_M` of the rink (Round 10);
+            ``CameraPrior()`` is the behaviour before Round 10.
         max_carry_frames: a homography carried through registration without a new measurement
             stops serving as identity prior after this many frames.
         cold_start_every: while a carried prior exists, a frame whose prior-based fit fails
@@ -143,8 +159,8 @@ def measure_chunk(
     image_wh: tuple[int, int],
     prev_H: npt.ArrayLike | None = None,
     first_has_prev: bool = False,
-    prior: CameraPrior = CameraPrior(),
-    measure_config: MeasureConfig = MeasureConfig(),
+    prior: CameraPrior = CHUNK_PRIOR,
+    measure_config: MeasureConfig = CHUNK_MEASURE_CONFIG,
     max_carry_frames: int = 300,
     cold_start_every: int = 15,
     shared_centre: bool = False,

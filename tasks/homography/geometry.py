@@ -12,6 +12,9 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from tasks.homography.types import CameraPose, CameraPrior, LocalisationError
 from tasks.rink import RinkTemplate
@@ -175,7 +178,20 @@ def plausible_batch(
         ok &= (params["tilt_rad"] >= prior.tilt_range_rad[0]) & (params["tilt_rad"] <= prior.tilt_range_rad[1])
         ok &= np.abs(params["roll_rad"]) <= prior.max_abs_roll_rad
         ok &= params["ortho_err"] < prior.max_ortho_err
+        if prior.aim_margin_m is not None:
+            ax, ay = aim_point_batch(params)
+            m = prior.aim_margin_m
+            ok &= (ay >= -rink.half_width_m - m) & (np.abs(ax) <= rink.half_length_m + m)
     return np.asarray(ok)
+
+
+def aim_point_batch(params: dict[str, FloatArray]) -> tuple[FloatArray, FloatArray]:
+    """(B,) x and y (m) where the optical axis of decomposed cameras meets the ice (NaN where
+    it points at or above the horizon)."""
+    pan, tilt = params["pan_rad"], params["tilt_rad"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reach = np.where(np.sin(tilt) > 1e-6, params["z_m"] / np.tan(tilt), np.nan)  # horizontal distance
+    return params["x_m"] + reach * np.sin(pan), params["y_m"] + reach * np.cos(pan)
 
 
 def decompose(H_i2r: npt.ArrayLike, image_wh: tuple[int, int], ref_xy_m: npt.ArrayLike | None = None) -> CameraPose:
@@ -242,3 +258,26 @@ def metres_per_pixel(H_i2r: npt.ArrayLike, uv: npt.ArrayLike) -> FloatArray:
     bv = apply_h(H, p + np.array([0.0, e]))
     ju, jv = (bu - a) / e, (bv - a) / e
     return np.sqrt(np.abs(ju[:, 0] * jv[:, 1] - ju[:, 1] * jv[:, 0]))
+
+
+def distinct_count(uv: npt.ArrayLike, radius_px: float, context_uv: npt.ArrayLike | None = None) -> int:
+    """Number of distinct image points among (N, 2) ``uv``: points within ``radius_px`` of
+    each other count once, with single linkage through ``uv`` and the optional (M, 2)
+    ``context_uv`` (e.g. all of the frame's detections), so that a chain of detections merges
+    even where only its two ends are in ``uv``; ``radius_px <= 0`` counts every point.
+
+    A detector that fires several times along one faceoff-circle arc gives clusters of
+    same-group detections a few pixels apart; a fit must not count them as separate evidence
+    (docs/benchmarks/homography.md, Round 10).
+    """
+    p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    if radius_px <= 0 or len(p) < 2:
+        return len(p)
+    allp = p if context_uv is None else np.concatenate([p, np.asarray(context_uv, dtype=np.float64).reshape(-1, 2)])
+    pairs = cKDTree(allp).query_pairs(radius_px, output_type="ndarray")
+    if len(pairs) == 0:
+        return len(p)
+    n = len(allp)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return len(set(labels[: len(p)].tolist()))

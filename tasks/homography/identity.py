@@ -209,9 +209,13 @@ _BATCH = 40_000
 
 def loosened(prior: CameraPrior) -> CameraPrior:
     """The prior widened for screening exact 4-point hypotheses, whose decomposition is noisy
-    in zoomed views (the final fit is checked against the strict prior)."""
+    in zoomed views (the final fit is checked against the strict prior), without the aim
+    check."""
+    # the aim check (Round 10) is for final fits only: screening with it would remove
+    # runner-up hypotheses and so weaken the cold start's ambiguity test
     return dataclasses.replace(
         prior,
+        aim_margin_m=None,
         max_abs_roll_rad=max(prior.max_abs_roll_rad, 0.35),
         max_ortho_err=max(prior.max_ortho_err, 0.8),
         focal_range_w=(prior.focal_range_w[0] / 2, prior.focal_range_w[1] * 2),

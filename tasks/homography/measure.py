@@ -25,6 +25,7 @@ from tasks.homography.geometry import (
     compose,
     decompose,
     decompose_batch,
+    distinct_count,
     plausible_batch,
     spread_ratio,
 )
@@ -55,6 +56,17 @@ class MeasureConfig:
         identity: identity-resolution settings.
         solver: the camera fit's solver (:data:`tasks.homography.camera_fit.SOLVERS`; ``"lm"``
             is 2.4–4.2× faster than ``"trf-2point"`` at the same accuracy, benchmarks/camera_fit.py).
+        min_distinct_px: inliers closer than this in the image (px, single linkage) count as
+            one point when checking ``min_inliers`` / ``min_inliers_fixed`` (0 = off, the
+            default here). A detector that fires several times along one faceoff-circle arc
+            otherwise lets 3 physical points pass as a 4-point fit that any wrong identity
+            combination satisfies exactly (Round 10: zoom clip s1202 fitted 20–45 m away).
+            :func:`tasks.homography.localize_chunk` turns it on (:data:`CHUNK_MEASURE_CONFIG`).
+        fixed_centre_above_focal_w: with a prior camera whose focal length exceeds this many
+            image widths (a zoomed-in view), keep the prior's camera position (fit pan, tilt,
+            roll and focal only) whenever that fit succeeds (None = off, the default): a zoomed
+            view barely constrains the distance along the optical axis, and free refits let the
+            position drift along it frame by frame (Round 10, experimental).
     """
 
     ransac_px: float = 6.0
@@ -68,8 +80,16 @@ class MeasureConfig:
     direct_min_inliers: int = 15
     identity: IdentityConfig = field(default_factory=IdentityConfig)
     solver: str = "lm"
+    min_distinct_px: float = 0.0
+    fixed_centre_above_focal_w: float | None = None
 
     def __post_init__(self) -> None:
+        if self.fixed_centre_above_focal_w is not None and not self.fixed_centre_above_focal_w > 0:
+            raise LocalisationError(
+                f"MeasureConfig: fixed_centre_above_focal_w must be None or > 0, got {self.fixed_centre_above_focal_w}"
+            )
+        if not (math.isfinite(self.min_distinct_px) and self.min_distinct_px >= 0):
+            raise LocalisationError(f"MeasureConfig: min_distinct_px must be finite and >= 0, got {self.min_distinct_px}")
         if self.solver not in SOLVERS:
             raise LocalisationError(f"MeasureConfig: solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.min_inliers_fixed < 2 or self.free_centre_min_inliers < 4 or self.direct_min_inliers < 4:
@@ -82,6 +102,20 @@ class MeasureConfig:
             )
 
 
+def _too_few_distinct(
+    uv_in: FloatArray, need: int, image_w: int | None, config: MeasureConfig, context_uv: FloatArray | None
+) -> str:
+    """Why the inliers ``uv_in`` (K, 2) are too few distinct image points ("" when enough);
+    ``context_uv`` (M, 2): the frame's other detections, which link chains of near points."""
+    if config.min_distinct_px <= 0:
+        return ""
+    r = config.min_distinct_px * (image_w or 1280) / 1280.0
+    k = distinct_count(uv_in, r, context_uv)
+    if k >= need:
+        return ""
+    return f"{len(uv_in)} inliers but {k} distinct image points (closer than {r:.0f} px count once), need >= {need}"
+
+
 def _fit(
     uv: FloatArray,
     xy: FloatArray,
@@ -91,8 +125,10 @@ def _fit(
     image_wh: tuple[int, int] | None,
     prior: CameraPrior,
     config: MeasureConfig,
+    context_uv: FloatArray | None = None,
 ) -> FrameHomography:
-    """Robust fit on resolved correspondences, with degeneracy and plausibility checks."""
+    """Robust fit on resolved correspondences, with degeneracy and plausibility checks
+    (``context_uv``: all of the frame's detections, for ``config.min_distinct_px``)."""
     k = len(uv)
     if k < config.min_inliers:
         return FrameHomography.none(n_landmarks, f"{k} resolved landmarks, need >= {config.min_inliers}")
@@ -124,6 +160,9 @@ def _fit(
     extent = float(np.ptp(uv_in, axis=0).max())
     if image_wh is not None and extent < config.min_extent_w * image_wh[0]:
         return FrameHomography.none(n_landmarks, f"inlier landmarks clustered within {extent:.0f} px")
+    few = _too_few_distinct(uv_in, config.min_inliers, image_wh[0] if image_wh else None, config, context_uv)
+    if few:
+        return FrameHomography.none(n_landmarks, few)
     try:
         H = np.linalg.inv(Hr2i)
     except np.linalg.LinAlgError:
@@ -159,6 +198,9 @@ def _fit(
             mask[idx[~keep]] = False
             uv_in, xy_in = uv_in[keep], xy_in[keep]
             n_in = int(mask.sum())
+        few = _too_few_distinct(uv_in, config.min_inliers, image_wh[0], config, context_uv)
+        if few:
+            return FrameHomography.none(n_landmarks, f"camera model: {few}")
         reason = pose_implausible(camera, rink, prior, image_wh[0])
         if reason:
             return FrameHomography.none(n_landmarks, f"implausible camera ({reason})")
@@ -195,7 +237,7 @@ def pose_implausible(pose: CameraPose, rink: RinkTemplate, prior: CameraPrior, i
 
 def _fit_fixed_centre(
     uv: FloatArray, xy: FloatArray, names: list[str], n_landmarks: int, pose0: CameraPose, rink: RinkTemplate,
-    image_wh: tuple[int, int], prior: CameraPrior, config: MeasureConfig,
+    image_wh: tuple[int, int], prior: CameraPrior, config: MeasureConfig, context_uv: FloatArray | None = None,
 ) -> FrameHomography:
     """Fit pan, tilt, roll and focal length with the camera position of ``pose0`` (>= 3 points)."""
     k = len(uv)
@@ -212,6 +254,9 @@ def _fit_fixed_centre(
     extent = float(np.ptp(uv_in, axis=0).max())
     if extent < config.min_extent_w * image_wh[0] / 2:
         return FrameHomography.none(n_landmarks, f"inlier landmarks clustered within {extent:.0f} px")
+    few = _too_few_distinct(uv_in, config.min_inliers_fixed, image_wh[0], config, context_uv)
+    if few:
+        return FrameHomography.none(n_landmarks, f"known camera position: {few}")
     reason = pose_implausible(pose, rink, prior, image_wh[0])
     if reason:
         return FrameHomography.none(n_landmarks, f"implausible camera ({reason})")
@@ -241,18 +286,22 @@ def _fit_assignment(
     uv = dets.uv[sel].astype(np.float64)
     xy = cat.xy[assignment[sel]]
     names = [cat.names[i] for i in assignment[sel]]
+    all_uv = dets.uv.astype(np.float64) if config.min_distinct_px > 0 else None
+    if (pose0 is not None and image_wh is not None and config.fixed_centre_above_focal_w is not None
+            and pose0.focal_px > config.fixed_centre_above_focal_w * image_wh[0]):
+        prefer_fixed = True
     if prefer_fixed and pose0 is not None and image_wh is not None:
-        fixed = _fit_fixed_centre(uv, xy, names, len(dets), pose0, rink, image_wh, prior, config)
+        fixed = _fit_fixed_centre(uv, xy, names, len(dets), pose0, rink, image_wh, prior, config, all_uv)
         if fixed.H is not None:
             return fixed
-    free = _fit(uv, xy, names, len(dets), rink, image_wh, prior, config)
+    free = _fit(uv, xy, names, len(dets), rink, image_wh, prior, config, all_uv)
     if pose0 is None or image_wh is None:
         return free
     if free.H is not None and free.camera is not None:
         moved = math.dist((free.camera.x_m, free.camera.y_m, free.camera.z_m), (pose0.x_m, pose0.y_m, pose0.z_m))
         if free.n_inliers >= config.free_centre_min_inliers and moved < config.max_centre_move_m:
             return free
-    fixed = _fit_fixed_centre(uv, xy, names, len(dets), pose0, rink, image_wh, prior, config)
+    fixed = _fit_fixed_centre(uv, xy, names, len(dets), pose0, rink, image_wh, prior, config, all_uv)
     return free if fixed.H is None else fixed
 
 

@@ -87,8 +87,15 @@ class CameraPrior:
     focal_range_w: tuple[float, float] = (0.3, 20.0)
     #: how far the recovered rotation columns may be from orthonormal (noise makes them inexact)
     max_ortho_err: float = 0.2
+    #: where the optical axis meets the ice: at most this far (m) behind the near boards or
+    #: beyond the end boards (None = not checked, the default here). A broadcast camera looks
+    #: at the play; Round 10's wrong zoom fits looked 15 m into the near stands
+    #: (:data:`tasks.homography.chunk.CHUNK_PRIOR` sets it for the chunk stage).
+    aim_margin_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.aim_margin_m is not None and not (math.isfinite(self.aim_margin_m) and self.aim_margin_m >= 0):
+            raise LocalisationError(f"CameraPrior.aim_margin_m must be None or finite and >= 0, got {self.aim_margin_m}")
         for name in ("x_range_m", "y_behind_boards_m", "z_range_m", "tilt_range_rad", "focal_range_w"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
