@@ -40,6 +40,20 @@ from tasks.homography.metrics import score_clip  # noqa: E402
 from tasks.synth import ClipConfig, load_truth, write_clip  # noqa: E402
 
 
+def cv2_frames(video: str | Path) -> list[np.ndarray]:
+    """Every frame of ``video`` decoded with OpenCV (BGR ``uint8``), in order: the benchmarks'
+    decode, which their timings and cached detections were measured with."""
+    cap = cv2.VideoCapture(str(video))
+    imgs = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        imgs.append(img)
+    cap.release()
+    return imgs
+
+
 def _foot_points(truth: Any, w: int, h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     o = truth.objects
     sel = (o["visibility"] > 0.2) & o["foot_u_px"].between(0, w - 1) & o["foot_v_px"].between(0, h - 1)
@@ -61,14 +75,7 @@ def run_clip(mode: str, seed: int, frames: int, width: int, height: int, detecto
     else:
         lm_det = get_landmark_detector(detector)
     t0 = time.perf_counter()
-    cap = cv2.VideoCapture(str(paths.video))
-    imgs = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        imgs.append(img)
-    cap.release()
+    imgs = cv2_frames(paths.video)
     t_decode = time.perf_counter() - t0
     lms = lm_det.detect(imgs)
     # person boxes from truth mask the players for registration (the detector's job in the flow)

@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.homography import cv2_frames  # noqa: E402
 from tasks.detection.base import get_landmark_detector  # noqa: E402
 from tasks.detection.truth_replay import ReplayNoise  # noqa: E402
 from tasks.homography import localize_chunk, static_mask  # noqa: E402
@@ -89,14 +90,7 @@ def main(argv: list[str] | None = None) -> int:
                 video, truth_dir = paths.video, paths.truth_dir
             truth = load_truth(truth_dir)
             t0 = time.process_time()
-            cap = cv2.VideoCapture(str(video))
-            imgs = []
-            while True:
-                ok, img = cap.read()
-                if not ok:
-                    break
-                imgs.append(img)
-            cap.release()
+            imgs = cv2_frames(video)
             n = len(imgs)
             rows.setdefault("decode", {}).setdefault(mode, []).append((time.process_time() - t0) / n * 1e3)
             grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in imgs]

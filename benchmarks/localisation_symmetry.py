@@ -41,6 +41,7 @@ for p in (ROOT, ROOT / "benchmarks"):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
+from benchmarks.homography import cv2_frames  # noqa: E402
 from tasks.detection.base import get_landmark_detector  # noqa: E402
 from tasks.homography import MeasureConfig, localize_chunk, stabilize, static_mask  # noqa: E402
 from tasks.homography.chunk import CHUNK_MEASURE_CONFIG, CHUNK_PRIOR  # noqa: E402
@@ -71,7 +72,7 @@ def prepare(mode: str, seed: int, frames: int, width: int, height: int, cache: P
     if not lm_path.exists():
         d.mkdir(parents=True, exist_ok=True)
         paths = write_clip(cfg, d)
-        imgs = _decode(paths.video)
+        imgs = cv2_frames(paths.video)
         det = get_landmark_detector("default", landmark_refine=True)
         t0 = time.process_time()
         lms = det.detect(imgs)
@@ -84,22 +85,10 @@ def prepare(mode: str, seed: int, frames: int, width: int, height: int, cache: P
     return {"cfg": cfg, "dir": d, **meta}
 
 
-def _decode(video: Path) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(video))
-    imgs = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        imgs.append(img)
-    cap.release()
-    return imgs
-
-
 def evaluate(entry: dict[str, Any], variants: list[str], wrong_m: float) -> dict[str, Any]:
     cfg: ClipConfig = entry["cfg"]
     truth = load_truth(entry["dir"] / entry["truth"])
-    imgs = _decode(entry["dir"] / entry["video"])
+    imgs = cv2_frames(entry["dir"] / entry["video"])
     lms = entry["lms"]
     w, h = cfg.width, cfg.height
     grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in imgs]
