@@ -186,16 +186,11 @@ def extreme_point_samples(
     :func:`tasks.detection.training.landmark_point_frame_samples` labels its crops (every visible
     landmark in the fine crop; in-image hidden ones as don't-care); source 0 (truth-centred)."""
     from tasks.detection.landmark_point import crop_side_px, extract_point_crops
-    from tasks.rink import LANDMARK_GROUPS
+    from tasks.detection.training import frame_truth_points
 
     H, W = frame.shape[:2]
     px = W / 1280.0
-    uv_all = np.asarray(ft.lm_uv, np.float64)
-    vis = np.asarray(ft.lm_visible, bool)
-    gl = {g: i for i, g in enumerate(LANDMARK_GROUPS)}
-    grp_all = np.array([gl[str(g)] for g in np.asarray(ft.lm_group)], np.int64)
-    with np.errstate(invalid="ignore"):
-        inimg = np.isfinite(uv_all).all(axis=1) & (uv_all[:, 0] >= 0) & (uv_all[:, 0] < W) & (uv_all[:, 1] >= 0) & (uv_all[:, 1] < H)
+    uv_all, vis, grp_all, inimg = frame_truth_points(ft, W, H)
     ext = vis & is_circle_extreme(ft.lm_name)
     crop = point_cfg.crop
     empty: tuple[Any, Any, list[Any], Any] = (np.zeros((0, crop, crop, 3), np.uint8), np.zeros((0, crop, crop, 3), np.uint8),

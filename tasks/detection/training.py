@@ -1139,6 +1139,19 @@ def landmark_point_configs(n_clips: int, seed0: int, n_frames: int = 120,
     return out
 
 
+def frame_truth_points(ft: Any, W: int, H: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_],
+                                                        npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+    """One frame's oracle landmarks as arrays: pixel points, visible, group index (in
+    ``LANDMARK_GROUPS``) and inside the ``W``×``H`` image (finite and in bounds)."""
+    uv_all = np.asarray(ft.lm_uv, np.float64)
+    vis = np.asarray(ft.lm_visible, bool)
+    gl = {g: i for i, g in enumerate(LANDMARK_GROUPS)}
+    grp_all = np.array([gl[str(g)] for g in np.asarray(ft.lm_group)], np.int64)
+    with np.errstate(invalid="ignore"):
+        inimg = np.isfinite(uv_all).all(axis=1) & (uv_all[:, 0] >= 0) & (uv_all[:, 0] < W) & (uv_all[:, 1] >= 0) & (uv_all[:, 1] < H)
+    return uv_all, vis, grp_all, inimg
+
+
 def landmark_point_frame_samples(
     frame: npt.NDArray[np.uint8],
     ft: Any,
@@ -1154,12 +1167,8 @@ def landmark_point_frame_samples(
 
     H, W = frame.shape[:2]
     px = W / 1280.0
-    uv_all = np.asarray(ft.lm_uv, np.float64)
-    vis = np.asarray(ft.lm_visible, bool)
+    uv_all, vis, grp_all, inimg = frame_truth_points(ft, W, H)
     gl = {g: i for i, g in enumerate(LANDMARK_GROUPS)}
-    grp_all = np.array([gl[str(g)] for g in np.asarray(ft.lm_group)], np.int64)
-    with np.errstate(invalid="ignore"):
-        inimg = np.isfinite(uv_all).all(axis=1) & (uv_all[:, 0] >= 0) & (uv_all[:, 0] < W) & (uv_all[:, 1] >= 0) & (uv_all[:, 1] < H)
     hidden = inimg & ~vis
     tv, tg = uv_all[vis], grp_all[vis]
     centres: list[npt.NDArray[np.float64]] = []
