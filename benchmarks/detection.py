@@ -443,6 +443,7 @@ CONTEXT_DETECTORS = ("off", "v3", "check")
 def context_collect(
     mode: str, clips: int, frames_per_clip: int, seed0: int, threads: int, model_dir: Path | None = None,
     points_dir: Path | None = None, n_context: int = 90, log: Any = None, keep_images: bool = False,
+    decode_overrides: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Each eval clip of ``mode`` run as the pipeline runs a chunk: its first ``n_context``
     frames rendered in order, the detector's view for one video (``for_video()``) over them in
@@ -453,13 +454,17 @@ def context_collect(
     the sanity check, the detector's output on each clip's first frame run alone. Also per frame
     the check's camera fit (``fit_H``) and, with ``keep_images`` (Round 10), the sampled frames
     as PNG bytes and their truth landmark names (post-hoc per-frame steps such as
-    :func:`tasks.detection.circle_extremes.refine_circle_extremes`)."""
+    :func:`tasks.detection.circle_extremes.refine_circle_extremes`). ``decode_overrides`` (Round 11,
+    ``--context-decode``): fields of the refiner's decoding set on top of the manifest's and
+    :data:`CONTEXT_CHECK` (a candidate detector, e.g. ``temporal_camera``); the records then also
+    hold the camera it carried (``carried_H``, ``carried_age``)."""
     from tasks.detection.landmark_point import LandmarkPointDecodeConfig, load_point_manifest
     from tasks.homography.interframe import InterframeTracker, static_mask
     from tasks.rink import LANDMARK_GROUPS
     from tasks.synth.clip import PreparedClip
 
-    base = LandmarkPointDecodeConfig(**{**load_point_manifest(points_dir).get("decode", {}), **CONTEXT_CHECK})
+    base = LandmarkPointDecodeConfig(**{**load_point_manifest(points_dir).get("decode", {}), **CONTEXT_CHECK,
+                                        **(decode_overrides or {})})
     det0 = RinkNetDetector(model_dir, num_threads=threads, refine=False, decode=DecodeConfig(), landmark_points=True,
                            landmark_points_dir=points_dir, landmark_points_config=base)
     out = []
@@ -470,7 +475,8 @@ def context_collect(
         det = det0.for_video()
         tracker = InterframeTracker()
         rec: dict[str, Any] = {"seed": cfg.seed, "mode": mode, "sample": sample, "truth": {}, "inter": [],
-                               **{k: [] for k in (*CONTEXT_DETECTORS, "weak", "fit_H")}, "cpu_detect_s": 0.0, "cpu_register_s": 0.0,
+                               **{k: [] for k in (*CONTEXT_DETECTORS, "weak", "fit_H", "carried_H", "carried_age")},
+                               "cpu_detect_s": 0.0, "cpu_register_s": 0.0,
                                "images": {}, "truth_names": {}}
         prev_mask = None
         for b0 in range(0, n, det.batch_size):
@@ -495,6 +501,8 @@ def context_collect(
                 rec["check"].append(lm)
                 rec["weak"].append(r.weak)
                 rec["fit_H"].append(getattr(r, "fit_H", None))
+                rec["carried_H"].append(getattr(r, "carried_H", None))
+                rec["carried_age"].append(getattr(r, "carried_age", 0))
             t = time.process_time()
             for img, d in zip(imgs, persons, strict=True):
                 g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -556,12 +564,16 @@ def context_score(
 
 
 #: Round 10 candidates: the check's output with the faceoff-circle extremes measured on the arc
-#: (:func:`tasks.detection.circle_extremes.refine_circle_extremes`), by name → config overrides
+#: (:func:`tasks.detection.circle_extremes.refine_circle_extremes`), by name → config overrides;
+#: since the manifest turns the step on (0.6.0), collect with ``--context-decode
+#: circle_extremes=false`` so that ``check`` is the output before the step (as in Round 10)
 EXTREME_VARIANTS: dict[str, dict[str, Any]] = {
     "extremes v2 (CircleExtremeConfig defaults: adds on circles >= 110 px)": {},
     "extremes v1 (adds on every circle)": {"add_min_radius_px": 0.0},
     "extremes, move only (add=False)": {"add": False},
     "extremes v2b (the step only on circles >= 110 px)": {"min_radius_px": 110.0},
+    # Round 11 candidate: on circles >= add_min_radius_px (110 px) the side share 0.15 and moves up to 12 px
+    "extremes r11 (large circles: min_side 0.15, max_move 12 px)": {"large_min_side": 0.15, "large_max_move_px": 12.0},
 }
 EXTREME_SUFFIXES = ("_inner", "_outer", "_centreward", "_endward")
 
@@ -588,7 +600,7 @@ def extremes_points(clips: list[dict[str, Any]], overrides: dict[str, Any]) -> t
         for k in c["sample"]:
             lm, H = c["check"][k], c["fit_H"][k]
             if H is not None:
-                img = cv2.imdecode(np.frombuffer(c["images"][k], np.uint8), cv2.IMREAD_COLOR)
+                img = np.asarray(cv2.imdecode(np.frombuffer(c["images"][k], np.uint8), cv2.IMREAD_COLOR), np.uint8)
                 t = time.process_time()
                 lm = refine_circle_extremes(img, lm, H, c["rink"], cfg)
                 cpu += time.process_time() - t
@@ -628,6 +640,8 @@ def context_extremes_report(clips: list[dict[str, Any]], variants: dict[str, dic
         r: dict[str, Any] = {"step_cpu_ms_per_frame": ms, "by_name": extreme_hit_rates(clips, pts)}
         for mode in (*MODES, "all"):
             cs = [c for c in clips if mode in ("all", c["mode"])]
+            if not cs:
+                continue
             p = [pts[(c["seed"], k)] for c in cs for k in c["sample"]]
             t = [c["truth"][k] for c in cs for k in c["sample"]]
             r[mode] = {"3px": scores(p, t, 3.0), "5px": scores(p, t, 5.0)}
@@ -640,6 +654,8 @@ def print_extremes_report(rep: dict[str, Any]) -> None:
     print("|---|---|---|---|---|---|---|")
     for mode in (*MODES, "all"):
         for name, r in rep.items():
+            if mode not in r:
+                continue
             a, b = r[mode]["3px"], r[mode]["5px"]
             if mode == "all":
                 ex, ms = "", f"{r['step_cpu_ms_per_frame']:.1f}"
@@ -694,6 +710,10 @@ def context_variants(which: str) -> dict[str, tuple[str, Any]]:
 def context_main(args: Any) -> None:
     """``--context``: collect (or load) the context runs, score the variants, print a table."""
     key = f"{args.clips_per_mode}x{args.frames_per_clip}@{args.seed0}/{args.context}"
+    decode_overrides = parse_decode(args.context_decode)
+    if decode_overrides:
+        key += "/" + json.dumps(decode_overrides, sort_keys=True)
+    modes = tuple(args.context_modes or MODES)
     stored: dict[str, Any] = {}
     if args.context_cache and args.context_cache.is_file():
         with open(args.context_cache, "rb") as fh:
@@ -701,13 +721,13 @@ def context_main(args: Any) -> None:
         if stored.get("key") != key:
             raise SystemExit(f"{args.context_cache} holds {stored.get('key')}, not {key}")
     clips: dict[str, list[dict[str, Any]]] = stored.get("clips", {})
-    for mode in MODES:
+    for mode in modes:
         if mode in clips:
             continue
         t = time.perf_counter()
         clips[mode] = context_collect(mode, args.clips_per_mode, args.frames_per_clip, args.seed0, args.threads,
                                       args.model_dir, args.landmark_points_dir, args.context, log=sys.stderr,
-                                      keep_images=args.context_images)
+                                      keep_images=args.context_images, decode_overrides=decode_overrides)
         print(f"{mode}: {len(clips[mode])} clips in {time.perf_counter() - t:.0f}s", file=sys.stderr)
         if args.context_cache:
             args.context_cache.parent.mkdir(parents=True, exist_ok=True)
@@ -715,7 +735,7 @@ def context_main(args: Any) -> None:
             with open(tmp, "wb") as fh:
                 pickle.dump({"key": key, "clips": clips}, fh)
             tmp.replace(args.context_cache)
-    every = [c for m in MODES for c in clips[m]]
+    every = [c for m in MODES if m in modes and m in clips for c in clips[m]]
     if args.context_collect_only:
         return
     nfr = sum(len(c["off"]) for c in every)
@@ -741,6 +761,8 @@ def context_main(args: Any) -> None:
     print("|---|---|---|---|---|---|---|---|")
     for mode in (*MODES, "all"):
         for name, r in report["variants"].items():
+            if mode not in r:
+                continue
             a, b = r[mode]["3px"], r[mode]["5px"]
             ms = r["all"]["step_cpu_ms_per_frame"] if mode == "all" else float("nan")
             print(f"| {mode} | {name} | {a['recall']:.3f} | {b['recall']:.3f} | {a['precision']:.3f} | "
@@ -753,6 +775,20 @@ def context_main(args: Any) -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2, default=str))
+
+
+def parse_decode(items: list[str] | None) -> dict[str, Any]:
+    """``KEY=VALUE`` items (values JSON, else strings) → a dict (``--context-decode``)."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--context-decode: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key] = val
+    return out
 
 
 def main() -> None:
@@ -786,6 +822,12 @@ def main() -> None:
     ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes"), default="base",
                     help="detector / after-localisation step pairs scored (--context); extremes (Round 10): the default "
                          "detector (check) vs its circle extremes measured on the arc (needs --context-images caches)")
+    ap.add_argument("--context-decode", nargs="+", default=None, metavar="KEY=VALUE",
+                    help="Round 11: collect the context runs with these fields of the refiner's decoding on top of the "
+                         "manifest's (JSON values), e.g. temporal_camera=true; the cache key records them. Score the "
+                         "candidate's output as the 'check (no step)' row (--context-variants base)")
+    ap.add_argument("--context-modes", nargs="+", choices=MODES, default=None,
+                    help="Round 11: collect / score only these camera modes (tuning; default: all)")
     args = ap.parse_args()
     import torch
 

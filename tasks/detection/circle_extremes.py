@@ -99,6 +99,12 @@ class CircleExtremeConfig:
         max_along_px: when set, a measured extreme is dropped when its along-arc uncertainty
             exceeds this: the ridge residuals' RMS × the arc's radius of curvature there / half
             the measured span's length (a flat arc does not fix a tangent point). None: off.
+        large_min_side: when set (Round 11), on circles at least ``add_min_radius_px`` in the
+            image (zoomed-in and close views, where the arc often leaves the frame or passes
+            behind a player on one side of the extreme) this replaces ``min_side``. None: off.
+        large_max_move_px: when set (Round 11), on those circles this replaces ``max_move_px``
+            (a large arc's tangent point is measured well; the refiner's point may sit farther
+            along it). None: off.
     """
 
     window_deg: float = 30.0
@@ -125,6 +131,8 @@ class CircleExtremeConfig:
     max_along_px: float | None = None
     max_width_factor: float = 2.0
     max_width_extra_px: float = 3.0
+    large_min_side: float | None = None
+    large_max_move_px: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("window_deg", "search_px", "step_px", "outlier_px", "max_shift_px", "match_px", "max_move_px"):
@@ -144,6 +152,10 @@ class CircleExtremeConfig:
             raise InvalidArgumentError("extremes", self.extremes, f"a non-empty subset of {_EXTREMES}")
         if self.max_along_px is not None and not self.max_along_px > 0:
             raise InvalidArgumentError("max_along_px", self.max_along_px, "None or a number > 0")
+        if self.large_min_side is not None and not 0.0 <= self.large_min_side <= 1.0:
+            raise InvalidArgumentError("large_min_side", self.large_min_side, "None or a share in [0, 1]")
+        if self.large_max_move_px is not None and not self.large_max_move_px > 0:
+            raise InvalidArgumentError("large_max_move_px", self.large_max_move_px, "None or a number > 0")
         if self.passes not in (1, 2, 3):
             raise InvalidArgumentError("passes", self.passes, "1, 2 or 3")
         if not 0.0 < self.add_score < 1.0:
@@ -489,6 +501,12 @@ def refine_circle_extremes(
     is_cp = group == "circle_point"
     moved = np.zeros(len(points), bool)
     add_uv: list[npt.NDArray[np.float64]] = []
+    large_cfg = config
+    if config.large_min_side is not None or config.large_max_move_px is not None:
+        from dataclasses import replace
+
+        large_cfg = replace(config, min_side=config.min_side if config.large_min_side is None else config.large_min_side,
+                            max_move_px=config.max_move_px if config.large_max_move_px is None else config.large_max_move_px)
     for e in circle_extremes(rink):
         if e.name not in names or not e.name.endswith(tuple("_" + x for x in config.extremes)):
             continue
@@ -503,14 +521,16 @@ def refine_circle_extremes(
         d = np.where(is_cp & ~moved, np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1]), np.inf)
         j = int(np.argmin(d)) if len(d) else -1
         has = j >= 0 and d[j] <= radius
-        if not has and not (config.add and circle_radius_px(G, e) >= config.add_min_radius_px * px):
+        large = circle_radius_px(G, e) >= config.add_min_radius_px * px
+        if not has and not (config.add and large):
             continue
-        q = measure_extreme(image_bgr, G, e, config)
+        cfg_e = large_cfg if large else config
+        q = measure_extreme(image_bgr, G, e, cfg_e)
         if q is None:
             continue
         if has:
             dq = float(np.hypot(*(q - uv[j])))
-            if dq <= config.max_move_px * px:
+            if dq <= cfg_e.max_move_px * px:
                 if dq >= config.min_move_px * px:
                     uv[j] = q
                 moved[j] = True  # this extreme's detection (moved or kept)

@@ -114,6 +114,21 @@ class LandmarkPointDecodeConfig:
             :class:`~tasks.detection.circle_extremes.CircleExtremeConfig` for that step, e.g.
             ``{"add": false}`` (only move detections, add none) or ``{"min_move_px": 1.0}`` (a JSON
             object or list of pairs in the manifest).
+        temporal_camera: when True (Round 11, needs ``geometry_threshold``), the refiner carries
+            the check's last fit from frame to frame through an image registration of its own
+            (:class:`tasks.detection.temporal_camera.TemporalCamera`); a frame with no prior of
+            its own (neither the geometry pass's fit nor the previous frame's check fit) gets the
+            carried camera as the check's identity prior, and the check may then accept a fit with
+            fewer inliers (the options' ``min_inliers``) that agrees with the carried camera. The
+            reported points stay the refiner's peaks and the arc measurements. False: off.
+        temporal_camera_options: overrides of
+            :class:`~tasks.detection.temporal_camera.TemporalCameraConfig`, e.g.
+            ``{"max_age": 15}`` (a JSON object or list of pairs in the manifest).
+        geometry_cold_min_margin: when set (Round 11), the check's cold start (no prior) accepts
+            the best identity hypothesis when it explains at least this many more landmarks than
+            the runner-up (the identity search's ``min_margin``, 1.0 by default; 0: also mirror-
+            symmetric twins, which project the same landmark groups to the same pixels). None: the
+            identity search's default.
     """
 
     candidate_threshold: float = 0.15
@@ -139,6 +154,9 @@ class LandmarkPointDecodeConfig:
     weak_threshold: float | None = None
     circle_extremes: bool = False
     circle_extremes_options: tuple[tuple[str, Any], ...] = ()
+    temporal_camera: bool = False
+    temporal_camera_options: tuple[tuple[str, Any], ...] = ()
+    geometry_cold_min_margin: float | None = None
 
     def group_thresholds(self) -> FloatArray:
         """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
@@ -160,6 +178,19 @@ class LandmarkPointDecodeConfig:
                 CircleExtremeConfig(**kw)
             except TypeError as exc:
                 raise InvalidArgumentError("circle_extremes_options", dict(opts_norm), "fields of CircleExtremeConfig") from exc
+        topts = self.temporal_camera_options
+        titems = topts.items() if isinstance(topts, dict) else topts
+        topts_norm = tuple(sorted((str(k), v) for k, v in titems))
+        object.__setattr__(self, "temporal_camera_options", topts_norm)
+        if topts_norm:
+            from tasks.detection.temporal_camera import TemporalCameraConfig
+
+            try:
+                TemporalCameraConfig(**dict(topts_norm))
+            except TypeError as exc:
+                raise InvalidArgumentError("temporal_camera_options", dict(topts_norm), "fields of TemporalCameraConfig") from exc
+        if self.geometry_cold_min_margin is not None and not self.geometry_cold_min_margin >= 0:
+            raise InvalidArgumentError("geometry_cold_min_margin", self.geometry_cold_min_margin, "None or a number >= 0")
         norm = group_values("group_threshold", self.group_threshold, float)
         object.__setattr__(self, "group_threshold", norm)
         for _g, t in norm:
@@ -557,6 +588,7 @@ def geometry_check(
     image_wh: tuple[int, int],
     config: LandmarkPointDecodeConfig,
     allow_cold_start: bool = False,
+    cold_min_margin: float | None = None,
 ) -> tuple[LandmarkDetections, npt.NDArray[np.float64] | None]:
     """Round 7's geometric consistency step (``config.geometry_threshold``) for one frame.
 
@@ -567,7 +599,10 @@ def geometry_check(
     projection, nearest pairs first); with ``geometry_drop_px``, drops ``merged`` points
     farther than that from every in-image projection of their group. Returns the points
     (sorted by score) and the fit's homography (None when there was no acceptable fit; the
-    points are then ``merged`` unchanged)."""
+    points are then ``merged`` unchanged). ``cold_min_margin``: the identity search's ``min_margin``
+    for a cold start (``prior_H`` None; see :attr:`LandmarkPointDecodeConfig.geometry_cold_min_margin`)."""
+    from dataclasses import replace
+
     from tasks.detection.landmark_refine import _REFINE_IDENTITY
     from tasks.homography.camera_fit import project
     from tasks.homography.identity import catalogue
@@ -578,7 +613,10 @@ def geometry_check(
         return merged, None
     W, H = int(image_wh[0]), int(image_wh[1])
     px = W / 1280.0
-    fit = measure_frame(merged, NHL, prior_H, image_wh=(W, H), config=MeasureConfig(identity=_REFINE_IDENTITY),
+    identity = _REFINE_IDENTITY
+    if prior_H is None and cold_min_margin is not None:  # cold start: the ambiguity margin asked for
+        identity = replace(_REFINE_IDENTITY, min_margin=float(cold_min_margin))
+    fit = measure_frame(merged, NHL, prior_H, image_wh=(W, H), config=MeasureConfig(identity=identity),
                         allow_cold_start=allow_cold_start)
     if fit.H is None or fit.camera is None or fit.n_inliers < config.geometry_min_inliers or not (
         fit.reproj_rmse_m <= config.geometry_max_rmse_m
@@ -675,6 +713,8 @@ class FrameLandmarkInput:
         located: template landmarks projected by the geometry pass's camera (or None).
         prior_H: (3, 3) image→rink homography of the geometry pass's fit of this frame (or None):
             the identity prior of ``geometry_threshold``'s fit.
+        person_xyxy: (N, 4) the frame's person boxes (frame pixels) or None: masked out of
+            ``temporal_camera``'s registration (players move; the ice does not).
     """
 
     first: LandmarkDetections
@@ -684,6 +724,7 @@ class FrameLandmarkInput:
     stride: int = 4
     located: LandmarkDetections | None = None
     prior_H: npt.NDArray[np.float64] | None = None
+    person_xyxy: npt.NDArray[np.float32] | None = None
 
     def __post_init__(self) -> None:
         if (self.heat is None) != (self.reg is None):
@@ -711,12 +752,16 @@ class RefinerRecord:
         weak: refiner peaks ≥ ``weak_threshold`` that are not refiner points (empty when off).
         fit_H: (3, 3) image→rink homography of the geometric check's fit of this frame (None
             when the check is off or found no acceptable fit).
+        carried_H: (3, 3) image→rink homography carried to this frame by ``temporal_camera``
+            (None when off or none is carried); carried_age: registrations since its fit.
     """
 
     first: LandmarkDetections
     unchecked: LandmarkDetections
     weak: LandmarkDetections
     fit_H: npt.NDArray[np.float64] | None = None
+    carried_H: npt.NDArray[np.float64] | None = None
+    carried_age: int = 0
 
 
 class LandmarkPointRefiner:
@@ -756,6 +801,8 @@ class LandmarkPointRefiner:
             raise ModelError(f"landmark refiner has {n_groups} groups; expected {len(LANDMARK_GROUPS)} ({LANDMARK_GROUPS})")
         self.config = config or LandmarkPointDecodeConfig(**manifest.get("decode", {}))
         self._prev_fit_H: npt.NDArray[np.float64] | None = None  # geometry_threshold's last fit
+        self._temporal: Any = None  # temporal_camera's TemporalCamera (made on first use, per view)
+        self._carried: npt.NDArray[np.float64] | None = None  # the camera it carried to the current frame
         #: per frame of the last :meth:`refine` call: input, unchecked points, weak peaks
         self.last_records: list[RefinerRecord] = []
 
@@ -845,18 +892,29 @@ class LandmarkPointRefiner:
             allweak = self._weak(refined, heat[s:e], off[s:e], rg, W, min(lows), peaks) if lows \
                 else LandmarkDetections.empty()
             fit_H = None
+            carried, age = None, 0
             if cfg.geometry_threshold is not None:
+                temporal = self._temporal_camera()
+                if temporal is not None:
+                    carried, age = temporal.step(f, inp.person_xyxy)
+                self._carried = carried  # read by _geometry (the check's prior when the frame has none)
                 merged = self._geometry(merged, allweak[np.flatnonzero(allweak.score >= cfg.geometry_threshold)], inp,
                                         (W, f.shape[0]))
                 fit_H = self._prev_fit_H
-                if cfg.circle_extremes and fit_H is not None:
+                guide = fit_H
+                if temporal is not None:
+                    temporal.update(fit_H)
+                    tc = temporal.config
+                    if guide is None and tc.guide and carried is not None and age <= tc.guide_max_age:
+                        guide = carried  # the extremes' search guide only (the check found no fit)
+                if cfg.circle_extremes and guide is not None:
                     from tasks.detection import circle_extremes as ce
 
-                    merged = ce.refine_circle_extremes(f, merged, fit_H,
+                    merged = ce.refine_circle_extremes(f, merged, guide,
                                                        config=ce.CircleExtremeConfig(**dict(cfg.circle_extremes_options)))
             weak = LandmarkDetections.empty() if cfg.weak_threshold is None else \
                 allweak[np.flatnonzero(allweak.score >= cfg.weak_threshold)]
-            records.append(RefinerRecord(inp.first, unchecked, weak, fit_H))
+            records.append(RefinerRecord(inp.first, unchecked, weak, fit_H, carried, age))
             out.append(merged)
             s = e
         self.last_records = records
@@ -884,17 +942,51 @@ class LandmarkPointRefiner:
         self, merged: LandmarkDetections, weak: LandmarkDetections, inp: FrameLandmarkInput, image_wh: tuple[int, int],
     ) -> LandmarkDetections:
         """``merged`` after :func:`geometry_check` with the frame's weak refiner peaks ``weak``
-        (≥ ``geometry_threshold``, see :meth:`_weak`)."""
+        (≥ ``geometry_threshold``, see :meth:`_weak`). With ``temporal_camera``, the camera carried
+        to this frame (``self._carried``) is the identity prior when the geometry pass gave none
+        (the fit may then have ``min_inliers`` inliers and must agree with it, see
+        :class:`~tasks.detection.temporal_camera.TemporalCameraConfig`)."""
         cfg = self.config
+        carried = self._carried
         prior = inp.prior_H if inp.prior_H is not None else self._prev_fit_H
-        pts, H = geometry_check(merged, weak, prior, image_wh, cfg,
-                                allow_cold_start=cfg.geometry_cold_start)
+        # no fit of the geometry pass: the carried camera (the previous fit moved through the
+        # registration, or an older one) is the prior, and the fit may have fewer inliers
+        use_carried = inp.prior_H is None and carried is not None and self._temporal is not None
+        fit_cfg = cfg
+        if use_carried:
+            from dataclasses import replace
+
+            prior = carried
+            fit_cfg = replace(cfg, geometry_min_inliers=min(cfg.geometry_min_inliers, self._temporal.config.min_inliers))
+        pts, H = geometry_check(merged, weak, prior, image_wh, fit_cfg,
+                                allow_cold_start=cfg.geometry_cold_start, cold_min_margin=cfg.geometry_cold_min_margin)
+        if use_carried and H is not None and carried is not None:
+            from tasks.detection.temporal_camera import image_disagreement_px
+
+            # drift / identity guard: a fit that contradicts the carried camera is not trusted
+            if image_disagreement_px(H, carried, merged.uv) > self._temporal.config.consistency_px * image_wh[0] / 1280.0:
+                pts, H = merged, None
         self._prev_fit_H = H
         return pts
+
+    def _temporal_camera(self) -> Any:
+        """This view's :class:`~tasks.detection.temporal_camera.TemporalCamera` (``temporal_camera``;
+        made on first use, after :meth:`reset` / :meth:`for_video` a fresh one), or None when off."""
+        cfg = self.config
+        if not cfg.temporal_camera:
+            return None
+        from tasks.detection.temporal_camera import TemporalCamera, TemporalCameraConfig
+
+        tcfg = TemporalCameraConfig(**dict(cfg.temporal_camera_options))
+        if self._temporal is None or self._temporal.config != tcfg:
+            self._temporal = TemporalCamera(tcfg)
+        return self._temporal
 
     def reset(self) -> None:
         """Forget the previous frame's camera fit (``geometry_threshold``; call between videos)."""
         self._prev_fit_H = None
+        self._temporal = None
+        self._carried = None
         self.last_records = []
 
     def for_video(self) -> LandmarkPointRefiner:

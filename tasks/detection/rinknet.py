@@ -549,7 +549,8 @@ class RinkNetDetector:
 
                         lp_inputs.append(FrameLandmarkInput(
                             lm_j, lh[j] if raw_j is None else raw_j, lr[j], (sx, sy), STRIDE, located_j,
-                            self._lm_prev_H if located_j is not None else None))
+                            self._lm_prev_H if located_j is not None else None,
+                            person_xyxy=rows[-1][0].xyxy))  # masked in the refiner's temporal_camera
                 if lp_inputs:  # one batched refiner call for the chunk's full-scale landmarks
                     refined = self.landmark_points.refine(chunk, lp_inputs)
                     self.last_refiner_records += self.landmark_points.last_records
