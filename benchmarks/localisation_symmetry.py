@@ -85,20 +85,41 @@ def prepare(mode: str, seed: int, frames: int, width: int, height: int, cache: P
     return {"cfg": cfg, "dir": d, **meta}
 
 
-def evaluate(entry: dict[str, Any], variants: list[str], wrong_m: float) -> dict[str, Any]:
+def clip_inputs(entry: dict[str, Any]) -> dict[str, Any]:
+    """A prepared clip's frames, masks, true homographies and visible true foot points."""
     cfg: ClipConfig = entry["cfg"]
     truth = load_truth(entry["dir"] / entry["truth"])
     imgs = cv2_frames(entry["dir"] / entry["video"])
-    lms = entry["lms"]
     w, h = cfg.width, cfg.height
     grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in imgs]
     boxes = {int(k): g[["x1", "y1", "x2", "y2"]].to_numpy(float) for k, g in truth.objects.groupby("frame")}
     masks = [static_mask(g.shape, boxes.get(i)) for i, g in enumerate(grays)]
-    H_true = truth.homographies()[: len(imgs)]
     o = truth.objects
     sel = (o["visibility"] > 0.2) & o["foot_u_px"].between(0, w - 1) & o["foot_v_px"].between(0, h - 1)
     o = o[sel]
-    fr, uv, xy = o["frame"].to_numpy(), o[["foot_u_px", "foot_v_px"]].to_numpy(float), o[["x_m", "y_m"]].to_numpy(float)
+    return {"cfg": cfg, "truth": truth, "n": len(imgs), "grays": grays, "masks": masks,
+            "H_true": truth.homographies()[: len(imgs)], "fr": o["frame"].to_numpy(),
+            "uv": o[["foot_u_px", "foot_v_px"]].to_numpy(float), "xy": o[["x_m", "y_m"]].to_numpy(float)}
+
+
+def frame_foot_medians(H: np.ndarray, usable: np.ndarray, ci: dict[str, Any]) -> np.ndarray:
+    """(F,) median foot error (m) of each usable frame's homography; NaN elsewhere."""
+    fr, uv, xy = ci["fr"], ci["uv"], ci["xy"]
+    per_frame = np.full(ci["n"], np.nan)
+    for i in np.flatnonzero(usable):
+        m = fr == i
+        if m.any():
+            per_frame[i] = float(np.median(foot_errors_m(H[i], uv[m], xy[m])))
+    return per_frame
+
+
+def evaluate(entry: dict[str, Any], variants: list[str], wrong_m: float) -> dict[str, Any]:
+    ci = clip_inputs(entry)
+    cfg, truth, grays, masks = ci["cfg"], ci["truth"], ci["grays"], ci["masks"]
+    lms = entry["lms"]
+    w, h = cfg.width, cfg.height
+    H_true, fr, uv, xy = ci["H_true"], ci["fr"], ci["uv"], ci["xy"]
+    imgs = grays
     out: dict[str, Any] = {"clip": cfg.clip_id, "mode": cfg.camera, "seed": cfg.seed, "frames": len(imgs),
                            "frames_lt4_landmarks": int(sum(len(lm) < 4 for lm in lms)), "variants": {}}
     first_H: np.ndarray | None = None
@@ -111,11 +132,7 @@ def evaluate(entry: dict[str, Any], variants: list[str], wrong_m: float) -> dict
             first_H = series.H
         same = bool(np.array_equal(series.H, first_H, equal_nan=True))
         sc = score_clip(series.H, H_true, (w, h), fr, uv, xy, cfg.rink, iou_every=3)
-        per_frame = np.full(len(imgs), np.nan)
-        for i in np.flatnonzero(series.usable):
-            m = fr == i
-            if m.any():
-                per_frame[i] = float(np.median(foot_errors_m(series.H[i], uv[m], xy[m])))
+        per_frame = frame_foot_medians(series.H, series.usable, ci)
         wrong = np.flatnonzero(per_frame > wrong_m)
         status = {s: int((series.status == s).sum()) for s in ("measured", "propagated", "interpolated", "missing")}
         reasons: dict[str, int] = {}

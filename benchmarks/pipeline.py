@@ -138,7 +138,7 @@ def stage_timings(video: Path, detector: str, chunk_s: float, options: dict[str,
         kw: dict[str, Any] = {"game_id": "g", "season": "bench", "fps": info.fps}
         tables = {
             "games": prepare_table("games", games_row(game, info, fp, cfg), **kw),
-            "frames": prepare_table("frames", stages.frames_table(series, arrays["frame"]), **kw),
+            "frames": prepare_table("frames", stages.frames_table(series, arrays["frame"], (info.width, info.height)), **kw),
             "detections": prepare_table("detections", stages.detections_table(arrays), **kw),
             "tracks": prepare_table("tracks", tracks, drop_extra=True, **kw),
             "velocities": prepare_table("velocities", vel, drop_extra=True, **kw),

@@ -269,7 +269,7 @@ def write_outputs_task(
     if "person_detection" in arrays["stages"].tolist():
         tables["detections"] = prepare_table("detections", stages.detections_table(arrays), **kw)
     if "stabilize" in stage_files:
-        tables["frames"] = prepare_table("frames", stages.frames_table(_load_series(stage_files["stabilize"]), arrays["frame"]), **kw)
+        tables["frames"] = prepare_table("frames", stages.frames_table(_load_series(stage_files["stabilize"]), arrays["frame"], (info.width, info.height)), **kw)
     frames_of = {name: pd.read_parquet(stage_files[name]) for name in ("tracks", "velocities", "impacts", "player_impacts") if name in stage_files}
     for name, df in frames_of.items():
         tables[name] = prepare_table(name, df, drop_extra=True, **kw)

@@ -499,16 +499,22 @@ def detections_table(arrays: Mapping[str, npt.NDArray[Any]]) -> Any:
     )
 
 
-def frames_table(series: Any, frames: npt.NDArray[np.int64]) -> Any:
-    """The ``frames`` table rows from a ``HomographySeries``."""
+def frames_table(series: Any, frames: npt.NDArray[np.int64], image_wh: tuple[int, int]) -> Any:
+    """The ``frames`` table rows from a ``HomographySeries``, with each frame's camera centre and
+    its deviation from the measured frames' running median (:mod:`tasks.homography.consistency`)."""
     import pandas as pd
 
+    from tasks.homography.consistency import camera_centres, centre_deviation
+
     H = np.asarray(series.H, dtype=np.float64).reshape(-1, 9)
+    C = camera_centres(H, image_wh)
+    dev = centre_deviation(C, np.asarray(series.status) == "measured")
     cols: dict[str, Any] = {"frame": frames.astype(np.int32)}
     for k in range(9):
         cols[f"h{k // 3}{k % 3}"] = H[:, k]
     cols.update(
         n_landmarks=series.n_landmarks, n_inliers=series.n_inliers,
         reproj_rmse_m=series.reproj_rmse_m, status=series.status.astype(str),
+        camera_x_m=C[:, 0], camera_y_m=C[:, 1], camera_z_m=C[:, 2], camera_dev_m=dev,
     )
     return pd.DataFrame(cols)

@@ -154,6 +154,23 @@ _F = [
     Field("n_inliers", "int32", "", "RANSAC inliers of the homography fit.", False),
     Field("reproj_rmse_m", "float64", "m", "RMS reprojection error of the landmarks on the ice."),
     Field("status", "string", "", "How the frame's homography was obtained.", False, STATUS_VALUES),
+    *[
+        Field(
+            f"camera_{a}_m",
+            "float64",
+            "m",
+            f"Camera centre {a} (rink frame) decomposed from the frame's homography; null when none.",
+        )
+        for a in "xyz"
+    ],
+    Field(
+        "camera_dev_m",
+        "float64",
+        "m",
+        "Distance of camera_x/y/z_m from the median centre of the measured frames within ±10 s "
+        "(a fixed or panning camera does not move: large values flag a wrong homography); null "
+        "when unknown.",
+    ),
     # --- detections / tracks ------------------------------------------------------------
     Field("x1_px", "float32", "px", "Box left edge."),
     Field("y1_px", "float32", "px", "Box top edge."),

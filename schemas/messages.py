@@ -66,7 +66,7 @@ def _object(title: str, names: list[str], extra: dict[str, Any] | None = None) -
     return {"title": title, "type": "object", "properties": props, "required": list(props)}
 
 
-HOMOGRAPHY_FIELDS = ["frame", "t_s", "status", "n_landmarks", "n_inliers", "reproj_rmse_m"]
+HOMOGRAPHY_FIELDS = ["frame", "t_s", "status", "n_landmarks", "n_inliers", "reproj_rmse_m", "camera_dev_m"]
 HOMOGRAPHY_SCHEMA: dict[str, Any] = _object(
     "rinkflow.Homography",
     HOMOGRAPHY_FIELDS,

@@ -109,7 +109,8 @@ TABLES: dict[str, Table] = {
         Table(
             "frames",
             "One row per video frame: the image→rink homography and its quality.",
-            (*_FRAME, *_H, "n_landmarks", "n_inliers", "reproj_rmse_m", "status"),
+            (*_FRAME, *_H, "n_landmarks", "n_inliers", "reproj_rmse_m", "status",
+             "camera_x_m", "camera_y_m", "camera_z_m", "camera_dev_m"),
             ("game_id", "frame"),
         ),
         Table(

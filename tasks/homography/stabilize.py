@@ -46,6 +46,12 @@ class StabilizeConfig:
         max_sigma_m: propagated frames less certain than this become ``missing``.
         max_interp_gap: longest gap (frames) bridged by interpolation without registration.
         max_interp_step_m: largest mean state change per frame allowed for interpolation.
+        centre_max_dev_m: None (off, the default) or the camera-centre check: a measurement whose
+            decomposed camera centre is further than this (m) from the median centre of the
+            measured frames within ``centre_window_frames`` each side is dropped before
+            filtering (:mod:`tasks.homography.consistency`; docs/benchmarks/homography.md,
+            Round 11).
+        centre_window_frames: half-width (frames) of that check's window.
     """
 
     interframe_sigma_px: float = 0.3
@@ -57,14 +63,36 @@ class StabilizeConfig:
     max_sigma_m: float = 1.5
     max_interp_gap: int = 12
     max_interp_step_m: float = 0.6
+    centre_max_dev_m: float | None = None
+    centre_window_frames: int = 300
 
     def __post_init__(self) -> None:
         pos = ("interframe_sigma_px", "meas_floor_m", "gate_sigma", "consensus_floor_m", "max_sigma_m", "max_interp_step_m")
         for name in pos:
             if not getattr(self, name) > 0:
                 raise LocalisationError(f"StabilizeConfig.{name} must be positive, got {getattr(self, name)}")
+        if self.centre_max_dev_m is not None and not self.centre_max_dev_m > 0:
+            raise LocalisationError(f"StabilizeConfig.centre_max_dev_m must be None or positive, got {self.centre_max_dev_m}")
+        if self.centre_window_frames < 1:
+            raise LocalisationError(f"StabilizeConfig.centre_window_frames must be >= 1, got {self.centre_window_frames}")
         if self.reinit_after < 1 or self.consensus_window < 1 or self.max_interp_gap < 0:
             raise LocalisationError(f"StabilizeConfig: need reinit_after>=1, consensus_window>=1, max_interp_gap>=0; got {self}")
+
+
+def centre_outliers(
+    measured: Sequence[FrameHomography], usable: npt.NDArray[np.bool_], image_wh: tuple[int, int],
+    max_dev_m: float, window_frames: int,
+) -> npt.NDArray[np.bool_]:
+    """(F,) measurements whose camera centre is more than ``max_dev_m`` from the window's median
+    centre of the ``usable`` measurements (unknown deviation: kept)."""
+    from tasks.homography.consistency import CentreCheckConfig, camera_centres, centre_deviation
+
+    H = np.full((len(measured), 3, 3), np.nan)
+    for i in np.flatnonzero(usable).tolist():
+        H[i] = np.asarray(measured[i].H, dtype=np.float64)
+    dev = centre_deviation(camera_centres(H, image_wh), usable, CentreCheckConfig(window_frames=window_frames))
+    with np.errstate(invalid="ignore"):
+        return np.asarray(dev > max_dev_m, dtype=bool)
 
 
 def control_points(image_wh: tuple[int, int]) -> FloatArray:
@@ -165,6 +193,8 @@ def stabilize(
         R[i] = sig**2 * max(1.0, 8.0 / n_eff)
         mpp[i] = float(metres_per_pixel(m.H, centre)[0])
     has_z = np.isfinite(R)
+    if config.centre_max_dev_m is not None and has_z.any():
+        has_z &= ~centre_outliers(measured, has_z, image_wh, config.centre_max_dev_m, config.centre_window_frames)
     has_z &= _consensus(z, R, has_z, Ms, P, mpp, config)
 
     xf, Vf, acc_f = _filter(z, R, has_z, Ms, P, config, forward=True)
