@@ -373,6 +373,10 @@ def pool_results(per_set: dict[str, dict[str, Any]]) -> dict[str, Any]:
 R9_LOOSE: dict[str, Any] = {"min_impulse_ratio": 0.0, "max_miss_distance_m": None, "max_brake_ratio": None,
                             "stop_candidates": True, "refine_max_frames": 20, "boards_stop_reach_frames": 20}
 R9_SCORER = ROOT / "models" / "impact_scorer.json"  # = data/bench/impacts_r9/impact_scorer.json, shipped
+#: issue 6 round 11: the candidate scorer on the v2 features (+ the contact-break evidence,
+#: tasks.impacts.core.impulse_break), trained by benchmarks/impacts_scorer.py --features v2 on
+#: truth-box and pixel sets; the candidate file (git-ignored) until the lead copies it to models/
+R11_SCORER = ROOT / "data" / "bench" / "impacts_r11" / "impact_scorer_v2.json"
 
 #: issue 6 round 8: the pool of every seed looked at before (label, seeds, rendered clips, chain cache)
 POOL_SETS = ("9101-9116@data/bench/impacts/video@data/bench/velocity/chain_r6;"
@@ -455,6 +459,80 @@ def diagnose(clips: list[dict[str, Any]], kw: dict[str, Any], cache: Path, tol: 
             row["why"] = _why_missed(row, need, tol)
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+#: issue 6 round 11: the widest candidate rules tried (the loose generation + 1.5 m pair distance,
+#: 30-frame refine / boards-stop reach, 20-frame merge reach, no de-duplication, no closing minimum)
+R11_WIDE: dict[str, Any] = {**R9_LOOSE, "contact_distance_m": 1.5, "refine_max_frames": 30,
+                            "boards_stop_reach_frames": 30, "merge_reach_frames": 20, "dedupe_window_s": None,
+                            "min_closing_mps": 0.0}
+
+
+def diagnose_selection(clips: list[dict[str, Any]], tol: int = 6, scorer: str | Path = R9_SCORER) -> pd.DataFrame:
+    """One row per scripted truth impact (issue 6 round 11): found by the hand-gated rules
+    (``default``), by the pipeline's ``scorer``, by the loose generation (``R9_LOOSE``, with and
+    without de-duplication) and by :data:`R11_WIDE`; the nearest same-pair loose / wide candidate
+    offset, the best matching loose candidate's scorer probability and features, whether each
+    player has a track row within 2 frames of contact, and ``cause_rules`` / ``cause_scorer``:
+    the first stage that lost it (:func:`_selection_cause`)."""
+    rows: list[dict[str, Any]] = []
+    runs_kw = {"default": {}, "scorer": {"scorer": str(scorer)}, "loose": R9_LOOSE,
+               "loose_nodedupe": {**R9_LOOSE, "dedupe_window_s": None}, "wide": R11_WIDE}
+    from tasks.impacts import candidate_features
+
+    for c in clips:
+        rink = RinkTemplate.from_dict(c["rink"])
+        timp, tr = c["impacts"], c["tracks"]
+        imps = {k: find_impacts(tr, c["vel"], FPS, rink, None, game_id=c["clip"], H=c["H"], **kw)[0]
+                for k, kw in runs_kw.items()}
+        fes = {k: candidate_features(v) for k, v in imps.items()}
+        m = {k: match_candidates(v, timp, tol) for k, v in imps.items()}
+        view = in_view(c["objects"], timp)
+        for j, r in enumerate(timp.itertuples()):
+            if not r.scripted:
+                continue
+            f, key = int(r.frame), _key(r.object_a, r.object_b)
+            row: dict[str, Any] = {"clip": c["clip"], "frame": f, "kind": r.kind, "a": int(r.object_a),
+                                   "b": int(r.object_b), "closing_true": float(r.closing_velocity_mps),
+                                   "in_view": bool(view[j]), **{f"found_{k}": bool(m[k]["t_found"][j]) for k in m}}
+            for k in ("loose_nodedupe", "wide"):
+                fe = fes[k]
+                offs = np.array([int(x.frame) - f for x in fe.itertuples() if _key(x.track_a, x.track_b) == key])
+                row[f"{k}_off"] = int(offs[np.argmin(np.abs(offs))]) if len(offs) else None
+            fe = fes["scorer"]
+            same = fe[[_key(a, b) == key and abs(int(fr) - f) <= tol
+                       for a, b, fr in zip(fe["track_a"], fe["track_b"], fe["frame"], strict=True)]] if len(fe) else fe
+            row["scorer_pmax"] = float(same["probability"].max()) if len(same) else np.nan
+            if len(same):
+                best = same.loc[same["probability"].idxmax()]
+                for q in ("rule", "closing_mps", "miss_distance_m", "min_seen_distance_m", "impulse_ratio",
+                          "brake_ratio", "break_log_gain"):
+                    row[f"s_{q}"] = best[q]
+            for side, oid in (("a", r.object_a), ("b", r.object_b)):
+                if oid >= 0:
+                    row[f"{side}_at"] = bool(((tr["track_id"] == oid) & ((tr["frame"] - f).abs() <= 2)).any())
+            row["cause_rules"] = _selection_cause(row, "default")
+            row["cause_scorer"] = _selection_cause(row, "scorer")
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _selection_cause(row: dict[str, Any], col: str) -> str:
+    """Why a :func:`diagnose_selection` row was not found by ``col`` (``default`` / ``scorer``)."""
+    if row[f"found_{col}"]:
+        return "found"
+    if not row["in_view"]:
+        return "not in view"
+    if row["found_loose_nodedupe"] or row["found_loose"]:
+        return "generated (loose), dropped by the hand gates" if col == "default" else \
+            "generated (loose), below the scorer threshold"
+    if row["found_wide"]:
+        return "generated only by the wide rules"
+    if row["kind"] == "player-player" and not (row.get("a_at", True) and row.get("b_at", True)):
+        return "no candidate, a player has no track row at contact"
+    if row["loose_nodedupe_off"] is not None:
+        return "candidate off in time"
+    return "no candidate"
 
 
 def closing_outliers(clips: list[dict[str, Any]], kw: dict[str, Any], window: int = 20) -> pd.DataFrame:
@@ -822,6 +900,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "r9: scorer": {"H": "H", "scorer": str(R9_SCORER)},
     "r9: scorer + earliest repeat kept": {"H": "H", "scorer": str(R9_SCORER), "scorer_dedupe": "frame"},
     "r9: scorer at 0.58 (CV best F1)": {"H": "H", "scorer": str(R9_SCORER), "scorer_threshold": 0.58},
+    # round 11 (session 10): the v2 scorer (contact-break evidence), trained on truth-box + pixel sets
+    "r11: scorer v2": {"H": "H", "scorer": str(R11_SCORER)},
+    "r11: scorer v2 at 0.48": {"H": "H", "scorer": str(R11_SCORER), "scorer_threshold": 0.48},
+    "r11: shipped scorer at 0.32": {"H": "H", "scorer": str(R9_SCORER), "scorer_threshold": 0.32},
+    # boards candidates are carried to 0.3 m from the boards and come out late (offsets 0…+9 frames)
+    "r11: boards contact 0.6": {"H": "H", "boards_contact_m": 0.6},
+    "r11: boards contact 0.8": {"H": "H", "boards_contact_m": 0.8},
+    "r11: scorer + boards contact 0.6": {"H": "H", "scorer": str(R9_SCORER), "boards_contact_m": 0.6},
+    "r11: scorer v2 + boards contact 0.6": {"H": "H", "scorer": str(R11_SCORER), "boards_contact_m": 0.6},
+    "r11: scorer v2 + boards contact 0.8": {"H": "H", "scorer": str(R11_SCORER), "boards_contact_m": 0.8},
 }
 
 
@@ -845,6 +933,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--diagnose", type=Path, default=None,
                     help="write one row per scripted impact (what the chain saw before contact) to this CSV, "
                          "for the first variant")
+    ap.add_argument("--diagnose-selection", type=Path, default=None,
+                    help="write one row per scripted impact with the candidate stage that lost it (rules, pipeline "
+                         "scorer, loose / wide generation; round 11) to this CSV and print the cause table")
     ap.add_argument("--outliers", type=Path, default=None,
                     help="write the closing error of every scripted impact with its causes (lag, noise, geometry) "
                          "to this CSV, for the first variant")
@@ -881,6 +972,14 @@ def main(argv: list[str] | None = None) -> int:
         args.diagnose.parent.mkdir(parents=True, exist_ok=True)
         diag.to_csv(args.diagnose, index=False)
         print(f"diagnosis: {len(diag)} scripted impacts, {int(diag['found'].sum())} found -> {args.diagnose}")
+    if args.diagnose_selection:
+        diag = pd.concat([diagnose_selection(clips, tol=args.tol) for clips, _, _ in clip_sets.values()],
+                         ignore_index=True)
+        args.diagnose_selection.parent.mkdir(parents=True, exist_ok=True)
+        diag.to_csv(args.diagnose_selection, index=False)
+        table = pd.DataFrame({c: diag[f"cause_{c}"].value_counts() for c in ("rules", "scorer")}).fillna(0).astype(int)
+        print(f"selection diagnosis: {len(diag)} scripted, {int(diag['in_view'].sum())} in view -> "
+              f"{args.diagnose_selection}\n{table.to_string()}", flush=True)
     if args.outliers:
         out = pd.concat([closing_outliers(clips, next(iter(variants.values()))) for clips, _, _ in clip_sets.values()],
                         ignore_index=True)

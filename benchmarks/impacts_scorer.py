@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pickle
 import sys
 import time
 from pathlib import Path
@@ -47,7 +48,7 @@ from benchmarks.impacts import (  # noqa: E402
 )
 from tasks.impacts import ImpactConfig, candidate_features, find_impacts  # noqa: E402
 from tasks.impacts.core import dedupe_impacts  # noqa: E402
-from tasks.impacts.scorer import FEATURES, ImpactScorer, feature_matrix  # noqa: E402
+from tasks.impacts.scorer import FEATURES, FEATURES_V2, ImpactScorer, feature_matrix  # noqa: E402
 from tasks.rink import RinkTemplate  # noqa: E402
 
 #: the round-9 pool: round 8's four sets plus 9601–9606 on the current default detector
@@ -67,17 +68,41 @@ GENERATIONS: dict[str, dict[str, Any]] = {
 }
 
 
+def split_set_options(spec: str) -> tuple[str, dict[str, dict[str, str]]]:
+    """Round 11: a set may carry its own source, retrack tag and prep folder,
+    ``SEEDS@CACHE@CHAIN@SOURCE@TAG@PREP`` (empty fields: the command-line values), so that
+    truth-box sets and pixel sets can be folds of one pool. Returns (the ``SEEDS@CACHE@CHAIN;…``
+    spec, seeds label → {source, tag, prep} overrides)."""
+    parts, extra = [], {}
+    for part in spec.split(";"):
+        if not part.strip():
+            continue
+        f = part.strip().split("@")
+        parts.append("@".join(f[:3]))
+        if len(f) > 3:
+            extra[f[0]] = {k: v for k, v in zip(("source", "tag", "prep"), f[3:], strict=False) if v}
+    return ";".join(parts), extra
+
+
 def load_sets(spec: str, prep: Path, tag: str, source: str) -> dict[str, list[dict[str, Any]]]:
     out: dict[str, list[dict[str, Any]]] = {}
+    spec, extra = split_set_options(spec)
     for label, seeds, cache, chain in parse_sets(spec):
         if chain:
             os.environ["RINKFLOW_CHAIN_CACHE"] = chain
-        out[label] = [prepare(s, cam, cache, prep, source=source, video=True, cache_tag=tag)
-                      for s in seeds for cam in ("fixed", "panning")]
+        o = extra.get(label, {})
+        src = o.get("source", source)
+        out[label] = [prepare(s, cam, cache, Path(o.get("prep", prep)), source=src, video=src != "truth-boxes",
+                              cache_tag=o.get("tag", tag)) for s in seeds for cam in ("fixed", "panning")]
     return out
 
 
-def clip_candidates(c: dict[str, Any], gen: dict[str, Any], tol: int) -> dict[str, Any]:
+#: the scorer's feature lists by name (``--features``; v2 = round 11's contact-break evidence)
+FEATURE_LISTS: dict[str, tuple[str, ...]] = {"v1": FEATURES, "v2": FEATURES_V2}
+
+
+def clip_candidates(c: dict[str, Any], gen: dict[str, Any], tol: int,
+                    features: tuple[str, ...] = FEATURES) -> dict[str, Any]:
     """One clip's generated candidates (features, labels) and its truth (for scoring)."""
     rink = RinkTemplate.from_dict(c["rink"])
     imp, _ = find_impacts(c["tracks"], c["vel"], FPS, rink, None, game_id=c["clip"], H=c["H"], **gen)
@@ -86,7 +111,7 @@ def clip_candidates(c: dict[str, Any], gen: dict[str, Any], tol: int) -> dict[st
     m = match_candidates(fe, timp, tol) if len(fe) else {"c_hit": []}
     fe["label"] = np.asarray(m["c_hit"], dtype=float)
     fe["closing_true"] = truth_closing(fe, timp, tol)
-    return {"clip": c["clip"], "fe": fe, "X": feature_matrix(fe.to_dict("records")), "timp": timp,
+    return {"clip": c["clip"], "fe": fe, "X": feature_matrix(fe.to_dict("records"), features), "timp": timp,
             "view": in_view(c["objects"], timp), "obs": observable(c["tracks"], timp),
             "window": ImpactConfig(**{k: v for k, v in gen.items() if k in ImpactConfig.__dataclass_fields__})
             .dedupe_frames(FPS)}
@@ -270,6 +295,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="write the whole-pool scorer JSON here")
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--csv", type=Path, default=None, help="folder for the curves and candidate tables")
+    ap.add_argument("--candidates", type=Path, default=None,
+                    help="folder caching each generation's candidates (pickle per generation and feature list; "
+                         "delete it when the sets or the code change)")
+    ap.add_argument("--features", default="v1", choices=tuple(FEATURE_LISTS),
+                    help="feature list (v2: + the contact-break evidence of round 11)")
     args = ap.parse_args(argv)
     t0 = time.time()
     clips = load_sets(args.sets, args.prep, args.cache_tag, args.source)
@@ -285,7 +315,17 @@ def main(argv: list[str] | None = None) -> int:
     for gname in args.generation.split(","):
         gen = GENERATIONS[gname]
         t1 = time.process_time()
-        per_set = {s: [clip_candidates(c, gen, args.tol) for c in cl] for s, cl in clips.items()}
+        cached = args.candidates / f"{gname.replace(' ', '_')}_{args.features}.pkl" if args.candidates else None
+        if cached is not None and cached.exists():
+            with cached.open("rb") as fh:
+                per_set = pickle.load(fh)
+        else:
+            per_set = {s: [clip_candidates(c, gen, args.tol, FEATURE_LISTS[args.features]) for c in cl]
+                       for s, cl in clips.items()}
+            if cached is not None:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                with cached.open("wb") as fh:
+                    pickle.dump(per_set, fh)
         n = sum(len(c["fe"]) for v in per_set.values() for c in v)
         pos = sum(int(c["fe"]["label"].sum()) for v in per_set.values() for c in v)
         allc = [c for v in per_set.values() for c in v]
@@ -333,7 +373,8 @@ def _report(per_set: dict[str, list[dict[str, Any]]], allc: list[dict[str, Any]]
               f"{base[s]['recall']:.3f} / {base[s]['recall_in_view']:.3f} / {base[s]['precision']:.3f}", flush=True)
     summary[f"{gname} l2={l2}"] = {"generation": gen, "n_candidates": n, "n_positive": pos, "ceiling": ceil,
                       "operating_point": op.to_dict(), "best_f1": f1.to_dict(), "folds": fold_rows,
-                      "coef_sd_across_folds": dict(zip(FEATURES, map(float, cv["coef_sd"]), strict=True))}
+                      "coef_sd_across_folds": dict(zip(FEATURE_LISTS[args.features], map(float, cv["coef_sd"]),
+                                                         strict=True))}
     if args.csv:
         args.csv.mkdir(parents=True, exist_ok=True)
         tag = (gname + f"_l2_{l2:g}").replace(" ", "_").replace("+", "p").replace(".", "")
@@ -349,7 +390,7 @@ def _report(per_set: dict[str, list[dict[str, Any]]], allc: list[dict[str, Any]]
     if args.out and first:
         X = np.concatenate([c["X"] for c in allc])
         y = np.concatenate([c["fe"]["label"].to_numpy(float) for c in allc])
-        sc = ImpactScorer.fit(X, y, l2=l2, threshold=float(op["threshold"]),
+        sc = ImpactScorer.fit(X, y, l2=l2, threshold=float(op["threshold"]), features=FEATURE_LISTS[args.features],
                               generation={**gen, "scorer_dedupe": args.dedupe}, info={
             "dedupe": args.dedupe,
             "trained_on": args.sets, "cache_tag": args.cache_tag, "n_candidates": len(y),
@@ -359,7 +400,7 @@ def _report(per_set: dict[str, list[dict[str, Any]]], allc: list[dict[str, Any]]
             "command": "benchmarks/impacts_scorer.py " + " ".join(sys.argv[1:])})
         sc.save(args.out)
         print(f"scorer -> {args.out}; coefficients (standardised):")
-        for k, v in sorted(zip(FEATURES, sc.coef, strict=True), key=lambda kv: -abs(kv[1])):
+        for k, v in sorted(zip(sc.features, sc.coef, strict=True), key=lambda kv: -abs(kv[1])):
             print(f"  {k:22s} {v:+.3f}")
 
 

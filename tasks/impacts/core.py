@@ -967,6 +967,61 @@ def impulse_ratio(
     return float(np.hypot(*delta)) / max(c, 0.3)
 
 
+def impulse_break(
+    track_a: tuple[npt.NDArray[np.int64], FloatArray], track_b: tuple[npt.NDArray[np.int64], FloatArray],
+    contact: int, fps: float, half_frames: int = 10, search_frames: int = 4, need: int = 4,
+) -> tuple[float, float, int]:
+    """Evidence of a momentum exchange *at* a contact in the pair's relative path (issue 6 round 11).
+
+    A hit changes ``v_b − v_a`` by ``(1 + e)`` · closing along the line of centres within a
+    few frames; two skaters passing close (the oracle's near passes, with their steering
+    round each other spread over the whole approach) keep a smooth relative path. Over the
+    frames where both players are measured, ``r(t) = p_b − p_a`` is fitted in windows
+    ``[k − half_frames, k + half_frames]`` for each break frame ``k`` within
+    ``search_frames`` of ``contact``: by one straight line (constant relative velocity) and
+    by two lines broken at ``k`` (pre: ≤ k, post: > k; each ≥ ``need`` rows). The break with
+    the largest residual reduction wins.
+
+    Returns:
+        ``(log(RSS_one / RSS_two), Δ(v_b − v_a)·û m/s, k − contact)`` at that break, û the
+        unit vector a → b at k (> 0: pushed apart, as a hit), or ``(nan, nan, 0)`` when no
+        break has enough rows on both sides (e.g. the hidden player's track ends at contact).
+    """
+    fa, xa = track_a
+    fb, xb = track_b
+    lo, hi = contact - half_frames - search_frames, contact + half_frames + search_frames
+    common, ia, ib = np.intersect1d(fa, fb, return_indices=True)
+    sel = (common >= lo) & (common <= hi)
+    f = common[sel]
+    r = xb[ib[sel]] - xa[ia[sel]]
+    ok = np.isfinite(r).all(axis=1)
+    f, r = f[ok], r[ok]
+    best: tuple[float, float, int] = (math.nan, math.nan, 0)
+    if len(f) < 2 * need:
+        return best
+
+    def fit(ff: npt.NDArray[np.int64], rr: FloatArray, k: int) -> tuple[float, FloatArray, FloatArray]:
+        t = (ff - k) / fps
+        A = np.stack([np.ones_like(t), t], axis=1)
+        coef, *_ = np.linalg.lstsq(A, rr, rcond=None)
+        res = rr - A @ coef
+        return float((res**2).sum()), np.asarray(coef[0], float), np.asarray(coef[1], float)
+
+    for k in range(contact - search_frames, contact + search_frames + 1):
+        w = (f >= k - half_frames) & (f <= k + half_frames)
+        pre, post = w & (f <= k), w & (f > k)
+        if pre.sum() < need or post.sum() < need:
+            continue
+        rss1, _, _ = fit(f[w], r[w], k)
+        rss_pre, r_k, v_pre = fit(f[pre], r[pre], k)
+        rss_post, _, v_post = fit(f[post], r[post], k)
+        gain = math.log((rss1 + 1e-6) / (rss_pre + rss_post + 1e-6))
+        if math.isnan(best[0]) or gain > best[0]:
+            u = r_k / max(float(np.hypot(*r_k)), 1e-9)
+            best = (gain, float((v_post - v_pre) @ u), k - contact)
+    return best
+
+
 def brake_ratio(
     track_a: tuple[npt.NDArray[np.int64], FloatArray], track_b: tuple[npt.NDArray[np.int64], FloatArray],
     pre_end: int, fps: float, half_frames: int = 10, closing_mps: float = math.nan,
@@ -1520,7 +1575,7 @@ def find_impacts(
                                  cfg.post_window_frames, closing, rel, dist, rho, brake, coverage, score, where)
             prob = math.nan
             if scorer is not None:
-                prob = float(scorer.proba(feature_vector(raw))[0])
+                prob = float(scorer.proba(feature_vector(raw, scorer.features))[0])
             feats.append({"impact_id": iid, "frame": f, "kind": s["kind"], "source": s["source"],
                           "track_a": s["a"], "track_b": tb, "player_a": ma["player_id"],
                           "player_b": None if mb is None else mb["player_id"], **raw, "probability": prob})
@@ -1672,6 +1727,9 @@ def _candidate_raw(
         interp += int((interp_by[tid] & (fr >= f - W) & (fr <= f)).sum())
         rows.append(int(ok.sum()))
     speeds = [float(np.hypot(*p.v_mps)) for p in pre.values()]
+    brk_gain, brk_dvn, brk_off = math.nan, math.nan, 0
+    if s["b"] is not None:
+        brk_gain, brk_dvn, brk_off = impulse_break(per_track[s["a"]][:2], per_track[s["b"]][:2], f, fps)
     return {
         "is_boards": s["kind"] == "player-boards", "rule": s.get("rule", "pair"), "closing_mps": closing,
         "relative_speed_mps": rel, "miss_distance_m": dist, "min_seen_distance_m": seen_d, "impulse_ratio": rho,
@@ -1681,4 +1739,5 @@ def _candidate_raw(
         "boards_distance_m": float(rink.distance_to_boards(np.asarray(where, float)[None])[0]),
         "speed_max_mps": max(speeds), "speed_min_mps": min(speeds),
         "noise_m": max(float(sigma[t]) for t in sides),
+        "break_log_gain": brk_gain, "break_dvn_mps": brk_dvn, "break_offset": brk_off,
     }

@@ -48,12 +48,21 @@ FEATURES: tuple[str, ...] = (
     "speed_max_mps", "speed_min_mps", "noise_m",
 )
 
+#: round 11 (issue 6): :data:`FEATURES` plus the evidence of a momentum exchange at the contact
+#: in the pair's relative path (:func:`tasks.impacts.core.impulse_break`): the residual
+#: reduction of a path broken at the contact over one straight relative path, the change of
+#: the separating relative velocity there (absolute and per m/s of closing), a missing flag
+FEATURES_V2: tuple[str, ...] = (*FEATURES, "break_log_gain", "break_dvn_mps", "break_dvn_ratio", "break_missing")
+
+#: the feature lists a scorer file may name (its ``features``), by the version that added them
+FEATURE_SETS: tuple[tuple[str, ...], ...] = (FEATURES, FEATURES_V2)
+
 #: raw per-candidate quantities find_impacts records (NaN where not defined)
 RAW: tuple[str, ...] = (
     "is_boards", "rule", "closing_mps", "relative_speed_mps", "miss_distance_m", "min_seen_distance_m",
     "impulse_ratio", "brake_ratio", "delta_rel_mps", "post_closing_mps", "refine_frames", "coverage",
     "score", "gap_frames", "resume_frames", "interp_rows", "track_rows", "boards_distance_m",
-    "speed_max_mps", "speed_min_mps", "noise_m",
+    "speed_max_mps", "speed_min_mps", "noise_m", "break_log_gain", "break_dvn_mps", "break_offset",
 )
 
 RULES = ("pair", "stop", "merge", "boards", "boards_stop")
@@ -71,8 +80,9 @@ def _num(x: Any) -> float:
     return v
 
 
-def feature_vector(raw: dict[str, Any]) -> npt.NDArray[np.float64]:
-    """:data:`FEATURES` of one candidate from its raw quantities (:data:`RAW`): rule one-hot
+def feature_vector(raw: dict[str, Any], features: tuple[str, ...] = FEATURES) -> npt.NDArray[np.float64]:
+    """``features`` (:data:`FEATURES`, or another list of :data:`FEATURE_SETS`, e.g.
+    :data:`FEATURES_V2`) of one candidate from its raw quantities (:data:`RAW`): rule one-hot
     (``boards`` is the reference level), log ratios and log relative velocity change,
     missing-value indicators (a missing value contributes 0 after the indicator), clipped
     distances, gaps and track noise (≤ 0.06 m: a few noisy tracks must not decide), and the
@@ -112,14 +122,21 @@ def feature_vector(raw: dict[str, Any]) -> npt.NDArray[np.float64]:
         "speed_max_mps": fin("speed_max_mps", 0.0, 0, 15)[0], "speed_min_mps": fin("speed_min_mps", 0.0, 0, 15)[0],
         "noise_m": fin("noise_m", 0.0, 0, 0.06)[0],
     }
-    return np.array([vals[k] for k in FEATURES], dtype=float)
+    if features != FEATURES:
+        if features not in FEATURE_SETS:
+            raise ScorerError(f"unknown feature list {list(features)}")
+        gain, brk_miss = fin("break_log_gain", 0.0, -1, 5)
+        dvn, _ = fin("break_dvn_mps", 0.0, -15, 15)
+        vals.update({"break_log_gain": gain, "break_dvn_mps": dvn, "break_missing": brk_miss,
+                     "break_dvn_ratio": float(np.clip(dvn / max(closing, 0.3), -5, 5))})
+    return np.array([vals[k] for k in features], dtype=float)
 
 
-def feature_matrix(rows: list[dict[str, Any]]) -> npt.NDArray[np.float64]:
-    """(N, len(FEATURES)) of :func:`feature_vector` per row."""
+def feature_matrix(rows: list[dict[str, Any]], features: tuple[str, ...] = FEATURES) -> npt.NDArray[np.float64]:
+    """(N, len(features)) of :func:`feature_vector` per row."""
     if not rows:
-        return np.zeros((0, len(FEATURES)))
-    return np.stack([feature_vector(r) for r in rows])
+        return np.zeros((0, len(features)))
+    return np.stack([feature_vector(r, features) for r in rows])
 
 
 def fit_logistic(X: npt.ArrayLike, y: npt.ArrayLike, l2: float = 1.0,
@@ -171,15 +188,22 @@ class ImpactScorer:
 
     @classmethod
     def fit(cls, X: npt.ArrayLike, y: npt.ArrayLike, l2: float = 1.0, threshold: float = 0.5,
-            generation: dict[str, Any] | None = None, info: dict[str, Any] | None = None) -> ImpactScorer:
-        """Standardise X (mean / sd; sd 1 for a constant column) and :func:`fit_logistic`."""
+            generation: dict[str, Any] | None = None, info: dict[str, Any] | None = None,
+            features: tuple[str, ...] | None = None) -> ImpactScorer:
+        """Standardise X (mean / sd; sd 1 for a constant column) and :func:`fit_logistic`;
+        ``features`` names X's columns (one of :data:`FEATURE_SETS`; None: the one of X's width)."""
         Xa = np.asarray(X, dtype=float)
+        if features is None:
+            fits = [fs for fs in FEATURE_SETS if len(fs) == Xa.shape[-1]]
+            if not fits:
+                raise ScorerError(f"scorer: X has {Xa.shape[-1]} columns, no feature list of that length")
+            features = fits[0]
         mu = Xa.mean(axis=0)
         sd = Xa.std(axis=0)
         sd = np.where(sd > 1e-9, sd, 1.0)
         beta, b0 = fit_logistic((Xa - mu) / sd, y, l2)
         return cls(tuple(float(v) for v in mu), tuple(float(v) for v in sd), tuple(float(v) for v in beta), b0,
-                   float(threshold), dict(generation or {}), dict(info or {}))
+                   float(threshold), dict(generation or {}), dict(info or {}), tuple(features))
 
     def proba(self, X: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """P(candidate is a true contact) per row of the (N, len(FEATURES)) matrix."""
@@ -234,8 +258,9 @@ def load_scorer(path: str | Path) -> ImpactScorer:
     if not isinstance(payload, dict) or blob.get("sha256") != _digest(payload):
         raise ScorerError(f"impact scorer {p}: checksum mismatch (corrupt or edited file)")
     feats = tuple(payload.get("features", ()))
-    if feats != FEATURES:
-        raise ScorerError(f"impact scorer {p}: trained on features {list(feats)}, this code computes {list(FEATURES)}")
+    if feats not in FEATURE_SETS:
+        raise ScorerError(f"impact scorer {p}: trained on features {list(feats)}, this code computes "
+                          f"{[list(fs) for fs in FEATURE_SETS]}")
     try:
         sc = ImpactScorer(tuple(map(float, payload["mean"])), tuple(map(float, payload["scale"])),
                           tuple(map(float, payload["coef"])), float(payload["intercept"]),
