@@ -140,6 +140,8 @@ def _show(warehouse: Path) -> None:
         "select game_id, frame, t_s, source, kind, track_a, track_b, closing_velocity_mps, band "
         "from impacts order by closing_velocity_mps desc nulls last, game_id, frame limit 8",
     ).to_pandas()
+    for col in ("track_a", "track_b"):  # a boards impact has no second track: keep the ids integers
+        impacts[col] = impacts[col].astype("Int64")
     sys.stdout.write("player_exposure (top 10):\n")
     sys.stdout.write(exposure.to_string(index=False, float_format=lambda v: f"{v:.2f}") + "\n\n")
     sys.stdout.write("impacts (highest closing velocity):\n")

@@ -1,6 +1,5 @@
-"""Round 9 identity options: the tracker's stature gate at the re-association of lost tracks (off
-by default), and ambiguous-gap cuts in the offline splitting (on by default since 0.7.0 with the
-0.75 m jump condition; docs/benchmarks/tracking.md, Round 11)."""
+"""Round 9 identity options (both off by default): the tracker's stature gate at the
+re-association of lost tracks, and ambiguous-gap cuts in the offline splitting."""
 
 from __future__ import annotations
 
@@ -73,14 +72,14 @@ def _two_tracks(gap_frames: int, other_y: float) -> tuple[np.ndarray, np.ndarray
 
 
 def test_a_gap_next_to_a_teammate_is_cut_and_only_then() -> None:
-    cfg = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_min_jump_m=0.0)
+    cfg = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0)
     tid, fr, xy, lab = _two_tracks(8, 1.0)
     assert gap_cuts(tid, fr, xy, lab, cfg) == {1: [20]}
     assert gap_cuts(*_two_tracks(8, 6.0), cfg) == {}  # nobody near: no cut
     assert gap_cuts(*_two_tracks(3, 1.0), cfg) == {}  # short gap: no cut
-    assert gap_cuts(tid, fr, xy, lab, SplitConfig(gap_cut_frames=0)) == {}  # 0 disables
+    assert gap_cuts(tid, fr, xy, lab, SplitConfig()) == {}  # off by default
     new_ids, cuts = split_tracks(tid, fr, np.full(len(tid), "player"), np.full(len(tid), "light"), None, xy, 30.0,
-                                 SplitConfig(gap_cut_frames=5, gap_cut_min_jump_m=0.0, merge_link_frames=0))
+                                 SplitConfig(gap_cut_frames=5, merge_link_frames=0))
     assert (1, 28, "gap") in cuts
     assert len(np.unique(new_ids[tid == 1])) == 2 and len(np.unique(new_ids[tid == 2])) == 1
 
@@ -93,6 +92,3 @@ def test_gap_cut_with_a_jump_condition_spares_a_track_that_comes_back_where_it_w
     after = (tid == 1) & (fr >= 28)
     moved[after, 1] += 0.9  # comes back 0.9 m off its line, beside the teammate
     assert gap_cuts(tid, fr, moved, lab, cfg) == {1: [20]}
-    # the default since 0.7.0 is this variant with a 0.75 m jump (docs/benchmarks/tracking.md, Round 11)
-    assert gap_cuts(tid, fr, xy, lab, SplitConfig()) == {}
-    assert gap_cuts(tid, fr, moved, lab, SplitConfig()) == {1: [20]}
