@@ -11,6 +11,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from look_at import look_at_rink_to_image
 
 from tasks.detection import circle_extremes as ce
 from tasks.detection import landmark_point as lp
@@ -33,16 +34,7 @@ EXTREME = next(e for e in ce.circle_extremes(NHL) if e.name == "circle_right_far
 def _rink_to_image(target_xy: tuple[float, float], back_m: float = 16.0, height_m: float = 7.0, f_px: float = 900.0) -> np.ndarray:
     """Rink→image homography of a pinhole camera behind and above ``target_xy`` looking at it
     (a zoomed-in view: the faceoff circle fills much of the frame)."""
-    C = np.array([target_xy[0], target_xy[1] - back_m, height_m])
-    T = np.array([target_xy[0], target_xy[1], 0.0])
-    z = (T - C) / np.linalg.norm(T - C)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    K = np.array([[f_px, 0, W / 2], [0, f_px, H / 2], [0, 0, 1.0]])
-    G = K @ np.column_stack([R[:, 0], R[:, 1], -R @ C])
-    return G / G[2, 2]
+    return look_at_rink_to_image(target_xy, back_m=back_m, height_m=height_m, f_px=f_px, wh=(W, H))
 
 
 def _texture(seed: int = 0) -> np.ndarray:
