@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from tasks.homography.consistency import CentreCheckConfig, camera_centres, centre_deviation
 from tasks.homography.geometry import apply_h, metres_per_pixel
 from tasks.homography.types import FrameHomography, FrameStatus, HomographySeries, LocalisationError
 
@@ -85,8 +86,6 @@ def centre_outliers(
 ) -> npt.NDArray[np.bool_]:
     """(F,) measurements whose camera centre is more than ``max_dev_m`` from the window's median
     centre of the ``usable`` measurements (unknown deviation: kept)."""
-    from tasks.homography.consistency import CentreCheckConfig, camera_centres, centre_deviation
-
     H = np.full((len(measured), 3, 3), np.nan)
     for i in np.flatnonzero(usable).tolist():
         H[i] = np.asarray(measured[i].H, dtype=np.float64)
