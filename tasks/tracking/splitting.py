@@ -21,6 +21,12 @@ the others did not help on the tuning seeds, docs/benchmarks/tracking.md):
   ``gap_cut_near_m`` of it (at the last row before the gap or the first row after it): the
   online re-association could have taken the teammate (docs/benchmarks/tracking.md, round 9),
   so the track is cut there and the identity across the gap is left to stitching.
+  With ``gap_cut_merge_cover`` > 0 (round 12) a gap is *not* cut where the track's box at the
+  last row before the gap, or at the first row after it, lies inside another track's detected
+  box (that share of its area covered): the player was hidden by a merge — at a contact, the
+  very rows an impact needs — and :func:`link_merge_gaps` / the online re-association keep it.
+  ``gap_cut_merge_other_class`` restricts that to a covering track of a *different* settled
+  class (an opponent: a contact; a teammate's box can still hide a swap).
 
 A track is cut into fragments at the union of the cuts; the first fragment keeps its
 ``track_id``, later fragments get new ids above every existing id.
@@ -81,6 +87,9 @@ class SplitConfig:
         gap_cut_min_jump_m: an ambiguous gap is cut only where the re-acquired foot point lies
             at least this far from the constant-velocity extrapolation of the track's last
             ≤ 10 rows before the gap (≥ 3 rows; fewer: cut); 0: no such condition.
+        gap_cut_merge_cover / gap_cut_merge_other_class: no ambiguous-gap cut where the box
+            before or after the gap is covered to this share of its area by another track's
+            box of that frame (module docstring; needs ``xyxy``); 0 disables (the default).
     """
 
     min_segment_rows: int = 6
@@ -103,6 +112,8 @@ class SplitConfig:
     gap_cut_frames: int = 0
     gap_cut_near_m: float = 2.0
     gap_cut_min_jump_m: float = 0.0
+    gap_cut_merge_cover: float = 0.0
+    gap_cut_merge_other_class: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.merge_link_frames, int) and not isinstance(self.merge_link_frames, bool)
@@ -114,7 +125,7 @@ class SplitConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InvalidArgumentError(name, v, "a finite number > 0")
-        for name in ("shared_iou", "crossed_iou"):
+        for name in ("shared_iou", "crossed_iou", "gap_cut_merge_cover"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
                 raise InvalidArgumentError(name, v, "a number in [0, 1]")
@@ -251,10 +262,13 @@ def rink_cuts(frames: IntArray, rink_xy: FloatArray, fps: float, config: SplitCo
 
 
 def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels: npt.NDArray[np.str_],
-             config: SplitConfig) -> dict[int, list[int]]:
+             config: SplitConfig, xyxy: FloatArray | None = None) -> dict[int, list[int]]:
     """Per track id, row positions k (its rows sorted by frame) that start after a gap of ≥
     ``gap_cut_frames`` frames while another track of the same settled class had a row within
-    ``gap_cut_near_m`` of this track's row k−1 (on that frame) or row k (on that frame)."""
+    ``gap_cut_near_m`` of this track's row k−1 (on that frame) or row k (on that frame) — unless
+    (``gap_cut_merge_cover`` > 0 and ``xyxy`` given) row k−1's or row k's box is covered to that
+    share of its area by another track's box of its frame (of a different settled class with
+    ``gap_cut_merge_other_class``): a merge, not an ambiguous re-acquisition."""
     out: dict[int, list[int]] = {}
     if config.gap_cut_frames <= 0 or len(track_ids) == 0:
         return out
@@ -276,6 +290,27 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
         sel = others[(track_ids[others] != t)]
         sel = sel[[settled.get(int(track_ids[o]), "") == cls for o in sel]]
         return bool(len(sel)) and float(np.min(np.linalg.norm(xy[sel] - xy[row], axis=1))) <= config.gap_cut_near_m
+
+    boxes = None if xyxy is None or config.gap_cut_merge_cover <= 0 else np.asarray(xyxy, dtype=float)
+    rows_by_frame = {int(f): r for f, r in zip(frames[order][first], np.split(order, first[1:]), strict=True)}
+
+    def covered(row: int, t: int, cls: str) -> bool:
+        if boxes is None:
+            return False
+        others = rows_by_frame.get(int(frames[row]))
+        if others is None:
+            return False
+        others = others[track_ids[others] != t]
+        if config.gap_cut_merge_other_class:
+            others = others[[settled.get(int(track_ids[o]), "") not in ("", cls) for o in others]]
+        if not len(others):
+            return False
+        a = boxes[row]
+        area = max(float((a[2] - a[0]) * (a[3] - a[1])), 1e-9)
+        b = boxes[others]
+        iw = np.clip(np.minimum(b[:, 2], a[2]) - np.maximum(b[:, 0], a[0]), 0, None)
+        ih = np.clip(np.minimum(b[:, 3], a[3]) - np.maximum(b[:, 1], a[1]), 0, None)
+        return bool(np.max(iw * ih) / area >= config.gap_cut_merge_cover)
 
     def jumped(rows: npt.NDArray[np.intp], k: int) -> bool:
         if config.gap_cut_min_jump_m <= 0:
@@ -301,7 +336,8 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
             continue
         gaps = np.flatnonzero(np.diff(frames[rows]) >= config.gap_cut_frames + 1) + 1
         ks = [int(k) for k in gaps if (near(int(rows[k - 1]), t, cls) or near(int(rows[k]), t, cls))
-              and jumped(rows, int(k))]
+              and jumped(rows, int(k))
+              and not (covered(int(rows[k - 1]), t, cls) or covered(int(rows[k]), t, cls))]
         if ks:
             out[t] = ks
     return out
@@ -472,7 +508,9 @@ def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.Arr
         tid = moved_ids
     new_ids = tid.copy()
     next_id = int(tid.max()) + 1 if n else 1
-    gcuts = gap_cuts(tid, fr, np.asarray(rink_xy, dtype=float), labels, config) if rink_xy is not None else {}
+    gcuts = (gap_cuts(tid, fr, np.asarray(rink_xy, dtype=float), labels, config,
+                      None if xyxy is None else np.asarray(xyxy, dtype=float))
+             if rink_xy is not None else {})
     order = np.lexsort((fr, tid))
     bounds = np.flatnonzero(np.diff(tid[order])) + 1
     for rows in np.split(order, bounds):
