@@ -649,6 +649,109 @@ def context_extremes_report(clips: list[dict[str, Any]], variants: dict[str, dic
     return rep
 
 
+#: Round 12 candidates: after the 0.7.0 extremes step (r11 options), the hash-mark feet
+#: (:func:`tasks.detection.hash_feet.refine_hash_feet`, frames with a fit) and the faceoff-spot
+#: centres (:func:`tasks.detection.spot_centre.refine_spots`, every frame) measured on the paint;
+#: name → {"extremes": CircleExtremeConfig overrides, "hash": HashFootConfig overrides or None,
+#: "spot": SpotCentreConfig overrides or None}. Collect with ``--context-decode circle_extremes=false``.
+R11_EXTREMES = {"large_min_side": 0.15, "large_max_move_px": 12.0}
+R12_VARIANTS: dict[str, dict[str, Any]] = {
+    "r11 (0.7.0 default)": {"extremes": R11_EXTREMES, "hash": None, "spot": None},
+    "r12 spots (spot_centres)": {"extremes": R11_EXTREMES, "hash": None, "spot": {}},
+    "r12 hash feet (hash_feet)": {"extremes": R11_EXTREMES, "hash": {}, "spot": None},
+    "r12 both (hash_feet + spot_centres)": {"extremes": R11_EXTREMES, "hash": {}, "spot": {}},
+    "r12 crease apexes (crease_apexes)": {"extremes": R11_EXTREMES, "hash": None, "spot": None, "crease": {}},
+    "r12 all three (hash_feet + spot_centres + crease_apexes)": {"extremes": R11_EXTREMES, "hash": {}, "spot": {}, "crease": {}},
+}
+
+
+def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[dict[tuple[int, int], Any], float]:
+    """The ``check`` detector's points at the sampled frames after the extremes step and the
+    Round-12 steps of ``variant`` (see :data:`R12_VARIANTS`), in the detector's order: extremes,
+    hash feet, crease apexes (frames with a fit), spot centres (every frame). Like :func:`extremes_points`, the
+    steps feed nothing forward, so this is what the decode options output. Returns
+    {(seed, frame): points} and the Round-12 steps' CPU ms per frame (without the extremes)."""
+    from tasks.detection.circle_extremes import CircleExtremeConfig, refine_circle_extremes
+    from tasks.detection.crease_apex import CreaseApexConfig, refine_crease_apexes
+    from tasks.detection.hash_feet import HashFootConfig, refine_hash_feet
+    from tasks.detection.spot_centre import SpotCentreConfig, refine_spots
+
+    ecfg = CircleExtremeConfig(**variant.get("extremes", {}))
+    hcfg = None if variant.get("hash") is None else HashFootConfig(**variant["hash"])
+    scfg = None if variant.get("spot") is None else SpotCentreConfig(**variant["spot"])
+    ccfg = None if variant.get("crease") is None else CreaseApexConfig(**variant["crease"])
+    out: dict[tuple[int, int], Any] = {}
+    cpu, n = 0.0, 0
+    for c in clips:
+        if not c.get("images"):
+            raise SystemExit(f"context clip {c['seed']} has no images: collect with --context-images")
+        for k in c["sample"]:
+            lm, H = c["check"][k], c["fit_H"][k]
+            img = np.asarray(cv2.imdecode(np.frombuffer(c["images"][k], np.uint8), cv2.IMREAD_COLOR), np.uint8)
+            if H is not None:
+                lm = refine_circle_extremes(img, lm, H, c["rink"], ecfg)
+            t = time.process_time()
+            if hcfg is not None and H is not None:
+                lm = refine_hash_feet(img, lm, H, c["rink"], hcfg)
+            if ccfg is not None and H is not None:
+                lm = refine_crease_apexes(img, lm, H, c["rink"], ccfg)
+            if scfg is not None:
+                lm = refine_spots(img, lm, H, c["rink"], scfg)
+            cpu += time.process_time() - t
+            n += 1
+            out[(c["seed"], k)] = lm
+    return out, 1000 * cpu / max(n, 1)
+
+
+def context_r12_report(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """:func:`context_extremes_report` for the Round-12 variants (plus hit rates of hash feet and
+    spots by mode)."""
+    from tasks.detection.metrics import landmark_scores as scores
+    from tasks.detection.metrics import match_landmarks
+
+    base = {(c["seed"], k): c["check"][k] for c in clips for k in c["sample"]}
+    runs = {"check (no step)": (base, 0.0)}
+    for name, v in variants.items():
+        runs[name] = r12_points(clips, v)
+    rep: dict[str, Any] = {}
+    for name, (pts, ms) in runs.items():
+        r: dict[str, Any] = {"step_cpu_ms_per_frame": ms, "by_name": extreme_hit_rates(clips, pts), "by_kind": {}}
+        for c in clips:
+            for k in c["sample"]:
+                uv, g = c["truth"][k]
+                err, _ = match_landmarks(pts[(c["seed"], k)], uv, g, 3.0)
+                for nm, e in zip(c["truth_names"][k], err, strict=True):
+                    kind = "hash" if nm.startswith("hash_") else "spot" if nm.startswith("faceoff_") else None
+                    if kind:
+                        d = r["by_kind"].setdefault(c["mode"], {}).setdefault(kind, [0, 0])
+                        d[0] += 1
+                        d[1] += int(np.isfinite(e))
+        for mode in (*MODES, "all"):
+            cs = [c for c in clips if mode in ("all", c["mode"])]
+            if not cs:
+                continue
+            p = [pts[(c["seed"], k)] for c in cs for k in c["sample"]]
+            t = [c["truth"][k] for c in cs for k in c["sample"]]
+            r[mode] = {"3px": scores(p, t, 3.0), "5px": scores(p, t, 5.0)}
+        rep[name] = r
+    return rep
+
+
+def print_r12_report(rep: dict[str, Any]) -> None:
+    print("| mode | variant | ≤3 px | ≤5 px | precision@3 px | hash feet ≤3 px | spots ≤3 px | step ms/frame |")
+    print("|---|---|---|---|---|---|---|---|")
+    for mode in (*MODES, "all"):
+        for name, r in rep.items():
+            if mode not in r:
+                continue
+            a, b = r[mode]["3px"], r[mode]["5px"]
+            bk = r["by_kind"].get(mode, {})
+            hk = " | ".join(f"{bk[x][1] / bk[x][0]:.3f} ({bk[x][0]})" if x in bk else "-" for x in ("hash", "spot")) \
+                if mode != "all" else " | "
+            ms = f"{r['step_cpu_ms_per_frame']:.1f}" if mode == "all" else ""
+            print(f"| {mode} | {name} | {a['recall']:.3f} | {b['recall']:.3f} | {a['precision']:.3f} | {hk} | {ms} |")
+
+
 def print_extremes_report(rep: dict[str, Any]) -> None:
     print("| mode | variant | ≤3 px | ≤5 px | precision@3 px | extremes ≤3 px (inner / outer / centreward / endward) | step ms/frame |")
     print("|---|---|---|---|---|---|---|")
@@ -745,9 +848,13 @@ def context_main(args: Any) -> None:
                              "register": 1000 * sum(c["cpu_register_s"] for c in every) / nfr},
         "variants": {},
     }
-    if args.context_variants == "extremes":
-        rep = context_extremes_report(every, EXTREME_VARIANTS)
-        print_extremes_report(rep)
+    if args.context_variants in ("extremes", "r12"):
+        if args.context_variants == "r12":
+            rep = context_r12_report(every, R12_VARIANTS)
+            print_r12_report(rep)
+        else:
+            rep = context_extremes_report(every, EXTREME_VARIANTS)
+            print_extremes_report(rep)
         report["variants"] = rep
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -819,9 +926,10 @@ def main() -> None:
                     help="only run (and cache) the context clips; score nothing (held-out sets before their one look)")
     ap.add_argument("--context-images", action="store_true",
                     help="keep the sampled frames (PNG) in the context cache (Round 10: circle extremes scored post hoc)")
-    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes"), default="base",
+    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes", "r12"), default="base",
                     help="detector / after-localisation step pairs scored (--context); extremes (Round 10): the default "
-                         "detector (check) vs its circle extremes measured on the arc (needs --context-images caches)")
+                         "detector (check) vs its circle extremes measured on the arc (needs --context-images caches); r12 (Round 12): "
+                         "the 0.7.0 extremes plus hash feet / crease apexes / spot centres measured on the paint")
     ap.add_argument("--context-decode", nargs="+", default=None, metavar="KEY=VALUE",
                     help="Round 11: collect the context runs with these fields of the refiner's decoding on top of the "
                          "manifest's (JSON values), e.g. temporal_camera=true; the cache key records them. Score the "

@@ -124,6 +124,21 @@ class LandmarkPointDecodeConfig:
         temporal_camera_options: overrides of
             :class:`~tasks.detection.temporal_camera.TemporalCameraConfig`, e.g.
             ``{"max_age": 15}`` (a JSON object or list of pairs in the manifest).
+        hash_feet: when True (Round 12, needs ``geometry_threshold``), after the extremes the
+            faceoff circles' hash-mark feet are measured as the crossing of the measured hash
+            line and the measured arc (:func:`tasks.detection.hash_feet.refine_hash_feet`; only
+            the search guides and the y axis's vanishing point come from the check's fit), in
+            frames where the check has a fit. False: off.
+        hash_feet_options: overrides of :class:`~tasks.detection.hash_feet.HashFootConfig`.
+        spot_centres: when True (Round 12), last, each ``faceoff_spot`` point is moved onto the
+            centre of the red disc's outline measured in the image
+            (:func:`tasks.detection.spot_centre.refine_spots`; camera-free: it runs in frames
+            with no fit too, the fit only corrects the perspective offset). False: off.
+        spot_centre_options: overrides of :class:`~tasks.detection.spot_centre.SpotCentreConfig`.
+        crease_apexes: when True (Round 12, needs ``geometry_threshold``), after the extremes the
+            goal creases' apex detections are moved onto the apex measured on the painted arc
+            (:func:`tasks.detection.crease_apex.refine_crease_apexes`, frames with a fit). False: off.
+        crease_apex_options: overrides of :class:`~tasks.detection.crease_apex.CreaseApexConfig`.
         geometry_cold_min_margin: when set (Round 11), the check's cold start (no prior) accepts
             the best identity hypothesis when it explains at least this many more landmarks than
             the runner-up (the identity search's ``min_margin``, 1.0 by default; 0: also mirror-
@@ -157,6 +172,12 @@ class LandmarkPointDecodeConfig:
     temporal_camera: bool = False
     temporal_camera_options: tuple[tuple[str, Any], ...] = ()
     geometry_cold_min_margin: float | None = None
+    hash_feet: bool = False
+    hash_feet_options: tuple[tuple[str, Any], ...] = ()
+    spot_centres: bool = False
+    spot_centre_options: tuple[tuple[str, Any], ...] = ()
+    crease_apexes: bool = False
+    crease_apex_options: tuple[tuple[str, Any], ...] = ()
 
     def group_thresholds(self) -> FloatArray:
         """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
@@ -189,6 +210,21 @@ class LandmarkPointDecodeConfig:
                 TemporalCameraConfig(**dict(topts_norm))
             except TypeError as exc:
                 raise InvalidArgumentError("temporal_camera_options", dict(topts_norm), "fields of TemporalCameraConfig") from exc
+        for field_name, cls_path in (("hash_feet_options", "tasks.detection.hash_feet:HashFootConfig"),
+                                     ("spot_centre_options", "tasks.detection.spot_centre:SpotCentreConfig"),
+                                     ("crease_apex_options", "tasks.detection.crease_apex:CreaseApexConfig")):
+            o = getattr(self, field_name)
+            oitems = o.items() if isinstance(o, dict) else o
+            o_norm = tuple(sorted((str(k), v) for k, v in oitems))
+            object.__setattr__(self, field_name, o_norm)
+            if o_norm:
+                import importlib
+
+                mod, _, cls_name = cls_path.partition(":")
+                try:
+                    getattr(importlib.import_module(mod), cls_name)(**dict(o_norm))
+                except TypeError as exc:
+                    raise InvalidArgumentError(field_name, dict(o_norm), f"fields of {cls_name}") from exc
         if self.geometry_cold_min_margin is not None and not self.geometry_cold_min_margin >= 0:
             raise InvalidArgumentError("geometry_cold_min_margin", self.geometry_cold_min_margin, "None or a number >= 0")
         norm = group_values("group_threshold", self.group_threshold, float)
@@ -912,6 +948,18 @@ class LandmarkPointRefiner:
 
                     merged = ce.refine_circle_extremes(f, merged, guide,
                                                        config=ce.CircleExtremeConfig(**dict(cfg.circle_extremes_options)))
+                if cfg.hash_feet and guide is not None:
+                    from tasks.detection import hash_feet as hf
+
+                    merged = hf.refine_hash_feet(f, merged, guide, config=hf.HashFootConfig(**dict(cfg.hash_feet_options)))
+                if cfg.crease_apexes and guide is not None:
+                    from tasks.detection import crease_apex as ca
+
+                    merged = ca.refine_crease_apexes(f, merged, guide, config=ca.CreaseApexConfig(**dict(cfg.crease_apex_options)))
+            if cfg.spot_centres:
+                from tasks.detection import spot_centre as sc
+
+                merged = sc.refine_spots(f, merged, fit_H, config=sc.SpotCentreConfig(**dict(cfg.spot_centre_options)))
             weak = LandmarkDetections.empty() if cfg.weak_threshold is None else \
                 allweak[np.flatnonzero(allweak.score >= cfg.weak_threshold)]
             records.append(RefinerRecord(inp.first, unchecked, weak, fit_H, carried, age))
