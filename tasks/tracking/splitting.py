@@ -22,9 +22,10 @@ the others did not help on the tuning seeds, docs/benchmarks/tracking.md):
   online re-association could have taken the teammate (docs/benchmarks/tracking.md, round 9),
   so the track is cut there and the identity across the gap is left to stitching.
   With ``gap_cut_merge_cover`` > 0 (round 12) a gap is *not* cut where the track's box at the
-  last row before the gap, or at the first row after it, lies inside another track's detected
-  box (that share of its area covered): the player was hidden by a merge — at a contact, the
-  very rows an impact needs — and :func:`link_merge_gaps` / the online re-association keep it.
+  last row before the gap, or at the first row after it, or its box interpolated across the gap
+  on at least half of the gap's frames, lies inside another track's detected box (that share of
+  its area covered): the player was hidden by a merge — at a contact, the very rows an impact
+  needs — and :func:`link_merge_gaps` / the online re-association keep it.
   ``gap_cut_merge_other_class`` restricts that to a covering track of a *different* settled
   class (an opponent: a contact; a teammate's box can still hide a swap).
 
@@ -89,7 +90,8 @@ class SplitConfig:
             ≤ 10 rows before the gap (≥ 3 rows; fewer: cut); 0: no such condition.
         gap_cut_merge_cover / gap_cut_merge_other_class: no ambiguous-gap cut where the box
             before or after the gap is covered to this share of its area by another track's
-            box of that frame (module docstring; needs ``xyxy``); 0 disables (the default).
+            box of that frame, or the box interpolated across the gap on half its frames (module
+            docstring; needs ``xyxy``); 0 disables (the default).
     """
 
     min_segment_rows: int = 6
@@ -266,8 +268,9 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
     """Per track id, row positions k (its rows sorted by frame) that start after a gap of ≥
     ``gap_cut_frames`` frames while another track of the same settled class had a row within
     ``gap_cut_near_m`` of this track's row k−1 (on that frame) or row k (on that frame) — unless
-    (``gap_cut_merge_cover`` > 0 and ``xyxy`` given) row k−1's or row k's box is covered to that
-    share of its area by another track's box of its frame (of a different settled class with
+    (``gap_cut_merge_cover`` > 0 and ``xyxy`` given) row k−1's or row k's box, or the box
+    interpolated between them on at least half of the gap's frames, is covered to that share of
+    its area by another track's box of its frame (of a different settled class with
     ``gap_cut_merge_other_class``): a merge, not an ambiguous re-acquisition."""
     out: dict[int, list[int]] = {}
     if config.gap_cut_frames <= 0 or len(track_ids) == 0:
@@ -294,23 +297,32 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
     boxes = None if xyxy is None or config.gap_cut_merge_cover <= 0 else np.asarray(xyxy, dtype=float)
     rows_by_frame = {int(f): r for f, r in zip(frames[order][first], np.split(order, first[1:]), strict=True)}
 
-    def covered(row: int, t: int, cls: str) -> bool:
-        if boxes is None:
-            return False
-        others = rows_by_frame.get(int(frames[row]))
-        if others is None:
+    def covered_box(frame: int, a: FloatArray, t: int, cls: str) -> bool:
+        others = rows_by_frame.get(frame)
+        if boxes is None or others is None:
             return False
         others = others[track_ids[others] != t]
         if config.gap_cut_merge_other_class:
             others = others[[settled.get(int(track_ids[o]), "") not in ("", cls) for o in others]]
         if not len(others):
             return False
-        a = boxes[row]
         area = max(float((a[2] - a[0]) * (a[3] - a[1])), 1e-9)
         b = boxes[others]
         iw = np.clip(np.minimum(b[:, 2], a[2]) - np.maximum(b[:, 0], a[0]), 0, None)
         ih = np.clip(np.minimum(b[:, 3], a[3]) - np.maximum(b[:, 1], a[1]), 0, None)
         return bool(np.max(iw * ih) / area >= config.gap_cut_merge_cover)
+
+    def merged(r0: int, r1: int, t: int, cls: str) -> bool:
+        """The box before (r0) or after (r1) the gap is covered, or the box interpolated between
+        them is covered on at least half of the gap's frames (the player hidden in a merge)."""
+        if boxes is None:
+            return False
+        if covered_box(int(frames[r0]), boxes[r0], t, cls) or covered_box(int(frames[r1]), boxes[r1], t, cls):
+            return True
+        e, s = int(frames[r0]), int(frames[r1])
+        hits = sum(covered_box(f, boxes[r0] + (boxes[r1] - boxes[r0]) * (f - e) / (s - e), t, cls)
+                   for f in range(e + 1, s))
+        return 2 * hits >= s - e - 1
 
     def jumped(rows: npt.NDArray[np.intp], k: int) -> bool:
         if config.gap_cut_min_jump_m <= 0:
@@ -337,7 +349,7 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
         gaps = np.flatnonzero(np.diff(frames[rows]) >= config.gap_cut_frames + 1) + 1
         ks = [int(k) for k in gaps if (near(int(rows[k - 1]), t, cls) or near(int(rows[k]), t, cls))
               and jumped(rows, int(k))
-              and not (covered(int(rows[k - 1]), t, cls) or covered(int(rows[k]), t, cls))]
+              and not merged(int(rows[k - 1]), int(rows[k]), t, cls)]
         if ks:
             out[t] = ks
     return out

@@ -68,3 +68,23 @@ def test_a_box_only_touching_does_not_count_as_a_merge() -> None:
 def test_merge_cover_must_be_a_share() -> None:
     with pytest.raises(InvalidArgumentError, match="gap_cut_merge_cover"):
         SplitConfig(gap_cut_merge_cover=1.5)
+
+
+def test_a_player_hidden_in_an_opponents_box_only_during_the_gap_is_not_cut() -> None:
+    """demo-2's contact: the track holds the merged box up to the gap, the opponent's track has
+    no row there and takes the merged box during the gap, so only the gap's frames show it."""
+    tid, fr, xy, boxes, roles, teams = _contact("dark")
+    boxes = boxes.copy()
+    keep = ~((tid == 2) & (((fr >= 17) & (fr <= 19)) | (fr >= 28)))  # opponent absent beside the gap's ends
+    tid, fr, xy, boxes, roles, teams = tid[keep], fr[keep], xy[keep], boxes[keep], roles[keep], teams[keep]
+    inside = (tid == 2) & (fr >= 20) & (fr <= 27)  # the opponent's box over track 1's path in the gap
+    boxes[inside] = np.c_[95 + 2.0 * fr[inside], np.full(inside.sum(), 195.0), 140 + 2.0 * fr[inside],
+                          np.full(inside.sum(), 285.0)]
+    lab = identity_labels(roles, teams)
+    guarded = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5, gap_cut_merge_other_class=True)
+    assert gap_cuts(tid, fr, xy, lab, SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0), boxes) == {1: [20]}
+    assert gap_cuts(tid, fr, xy, lab, guarded, boxes) == {}
+    elsewhere = boxes.copy()
+    elsewhere[inside, 0] += 300  # the opponent is somewhere else during the gap: an ambiguous gap, cut
+    elsewhere[inside, 2] += 300
+    assert gap_cuts(tid, fr, xy, lab, guarded, elsewhere) == {1: [20]}
