@@ -378,6 +378,12 @@ R9_SCORER = ROOT / "models" / "impact_scorer.json"  # = data/bench/impacts_r9/im
 #: truth-box and pixel sets; the candidate file (git-ignored) until the lead copies it to models/
 R11_SCORER = ROOT / "data" / "bench" / "impacts_r11" / "impact_scorer_v2.json"
 
+#: issue 6 round 12: the closing options chosen on the pixel tuning sets 9901–9906 / 10001–10006 — the
+#: pre-impact line on the rows of one straight path (MSAC, 0.5 m) and the closing model's mean over
+#: the impact parameter's uncertainty (flat, truncated to a touch), kept to the upstream events so that
+#: the candidates (and the scorer's inputs) stay exactly as without them
+R12_CLOSING: dict[str, Any] = {"pre_inlier_m": 0.5, "closing_geometry": "posterior", "candidate_closing": False}
+
 #: issue 6 round 8: the pool of every seed looked at before (label, seeds, rendered clips, chain cache)
 POOL_SETS = ("9101-9116@data/bench/impacts/video@data/bench/velocity/chain_r6;"
              "9301-9306@data/bench/impacts/video@data/bench/velocity/chain_r6;"
@@ -910,6 +916,20 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "r11: scorer + boards contact 0.6": {"H": "H", "scorer": str(R9_SCORER), "boards_contact_m": 0.6},
     "r11: scorer v2 + boards contact 0.6": {"H": "H", "scorer": str(R11_SCORER), "boards_contact_m": 0.6},
     "r11: scorer v2 + boards contact 0.8": {"H": "H", "scorer": str(R11_SCORER), "boards_contact_m": 0.8},
+    # round 12 (session 11): closing velocity from pixels (R12_CLOSING); the occlusion mask and the priors not taken
+    "r12: occlusion mask 0.1": {"H": "H", "fit_occlusion_iou": 0.1},
+    "r12: occlusion mask 0.2": {"H": "H", "fit_occlusion_iou": 0.2},
+    "r12: posterior geometry": {"H": "H", "closing_geometry": "posterior"},
+    "r12: posterior geometry, prior 0.5": {"H": "H", "closing_geometry": "posterior", "closing_prior_sd": 0.5},
+    "r12: inliers 0.5": {"H": "H", "pre_inlier_m": 0.5},
+    "r12: closing (inliers 0.5 + posterior)": {"H": "H", **R12_CLOSING},
+    "r12: closing, candidates too": {"H": "H", **R12_CLOSING, "candidate_closing": True},
+    "r12: scorer + closing, candidates too": {"H": "H", "scorer": str(R9_SCORER), **R12_CLOSING,
+                                              "candidate_closing": True},
+    "r12: closing with prior 0.5": {"H": "H", **R12_CLOSING, "closing_prior_sd": 0.5},
+    "r12: scorer + closing": {"H": "H", "scorer": str(R9_SCORER), **R12_CLOSING},
+    "r12: scorer + posterior": {"H": "H", "scorer": str(R9_SCORER), "closing_geometry": "posterior",
+                                "candidate_closing": False},
 }
 
 

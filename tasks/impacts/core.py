@@ -236,6 +236,25 @@ class ImpactConfig:
     probable (``scorer_dedupe='confidence'``; ``'frame'``: the earliest, as without a scorer). Every candidate's features are in
     ``impacts_df.attrs['candidate_features']`` either way (before de-duplication; as a table:
     :func:`candidate_features`).
+    ``fit_occlusion_iou`` (None, default, disables; issue 6 round 12): rows whose box is
+    overlapped (IoU above this) by a box lower in the image — a body in front — give no
+    position to the measurement windows (the pre-impact fits, the impact parameter, the
+    impulse windows) whatever their foot point: the ``occlusion_iou`` rule, which the
+    detector's contact points and the head-anchored rows bypass, applied to every row. Behind
+    an opponent the detector's box grows over the front body and its contact point slides
+    towards it (from pixels: 15 % of such rows are > 0.5 m off against 0.3 % of the others);
+    the fit then reaches back to the rows before the occlusion began (``pre_impact_velocity``
+    widens its window while it has too few rows). The candidate search still sees the rows.
+    ``closing_radius_m`` (None, default: ``contact_radius_m``): the centres' distance at
+    contact assumed by the closing model (:func:`_closing_by_impact_parameter`); the candidate
+    search's carry-forward keeps ``contact_radius_m``. ``closing_geometry``: ``point``
+    (default) or ``posterior`` (the closing model's mean over the impact parameter's
+    uncertainty, truncated to a touch; see :func:`_closing_by_impact_parameter`);
+    ``closing_prior_sd`` (None: flat): with ``posterior``, a N(0, (this · r)²) prior on the
+    impact parameter (most hits are near head-on). ``candidate_closing`` (True, default):
+    ``pre_inlier_m``, ``closing_geometry`` and ``closing_prior_sd`` apply to the built-in
+    candidates too; False keeps them to upstream events, so the candidates — their gates, the
+    scorer's features, the rows found — are exactly those without these options.
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -299,8 +318,15 @@ class ImpactConfig:
     scorer: str | None = None
     scorer_threshold: float | None = None
     scorer_dedupe: str = "confidence"
+    fit_occlusion_iou: float | None = None
+    closing_radius_m: float | None = None
+    closing_geometry: str = "point"
+    closing_prior_sd: float | None = None
+    candidate_closing: bool = True
 
     def __post_init__(self) -> None:
+        if self.closing_geometry not in ("point", "posterior"):
+            raise VelocityArgumentError("closing_geometry", self.closing_geometry, "point, posterior")
         if self.scorer_dedupe not in ("frame", "confidence"):
             raise VelocityArgumentError("scorer_dedupe", self.scorer_dedupe, "frame, confidence")
         if self.scorer_threshold is not None and not (
@@ -310,7 +336,7 @@ class ImpactConfig:
                 or self.merge_reach_frames < 0:
             raise VelocityArgumentError("merge_reach_frames", self.merge_reach_frames, "an integer ≥ 0")
         for name in ("boards_trim_sigma", "pairs_trim_sigma", "jump_m", "spike_m", "pre_inlier_m", "max_brake_ratio",
-                     "impulse_max_ratio"):
+                     "impulse_max_ratio", "fit_occlusion_iou", "closing_radius_m", "closing_prior_sd"):
             val = getattr(self, name)
             if val is not None and not (math.isfinite(val) and val > 0):
                 raise VelocityArgumentError(name, val, "None or a finite number > 0")
@@ -1064,7 +1090,8 @@ def _candidate_table(tracks: pd.DataFrame, xy_m: FloatArray, fps: float, window_
 def _closing_by_impact_parameter(
     fa: npt.NDArray[np.int64], xa: FloatArray, fb: npt.NDArray[np.int64], xb: FloatArray,
     f_end: int, window: int, dv: FloatArray, dv_cov: FloatArray, r: float, bias_m: float,
-    sigma_a: float, sigma_b: float, n_frames: int | None = None, stat: str = "mean",
+    sigma_a: float, sigma_b: float, n_frames: int | None = None, stat: str = "mean", geometry: str = "point",
+    prior_sd: float | None = None,
 ) -> tuple[float, float]:
     """Closing velocity from the relative velocity and the impact parameter.
 
@@ -1074,6 +1101,14 @@ def _closing_by_impact_parameter(
     N plus ``2 · bias_m²`` for the players' systematic foot-point errors). With centres ``r``
     apart at contact, the line of centres makes angle ``asin(β / r)`` with ``dv``:
     closing = |dv| · √(1 − β²/r²). Returns (closing, variance).
+
+    ``geometry='posterior'`` (issue 6 round 12): instead of the point estimate, the mean of
+    |dv| · √(1 − β²/r²) over β ~ N(β̂, var β) truncated to |β| < r (the players touched, so the
+    offset is below the contact distance): near a grazing offset the point estimate jumps to 0
+    ("a miss") when β̂ reaches r, while the posterior mean stays between 0 and |dv| and
+    shrinks towards the value the offset's uncertainty allows. ``prior_sd`` (None: flat) puts a
+    N(0, (prior_sd · r)²) prior on β: scripted hits are mostly near head-on (truth, 220 scripted
+    player–player impacts of 9101–9806: median β / d 0.22, 90th percentile 0.72).
     """
     speed = float(np.hypot(*dv))
     if speed < 1e-9:
@@ -1087,12 +1122,24 @@ def _closing_by_impact_parameter(
     ok = np.isfinite(dp).all(axis=1)
     dp = dp[ok]
     var_beta = 2 * bias_m**2 + (sigma_a**2 + sigma_b**2) / max(len(dp), 1) * (math.pi / 2 if stat == "median" else 1.0)
+    beta = 0.0
     if len(dp) == 0:
         beta2 = 0.0
     else:
         offsets = u[0] * dp[:, 1] - u[1] * dp[:, 0]
         beta = float(np.median(offsets) if stat == "median" else np.mean(offsets))
         beta2 = max(beta**2 - var_beta, 0.0)
+    if geometry == "posterior" and len(dp):
+        grid = np.linspace(-r, r, 401)[1:-1]
+        logw = -((grid - beta) ** 2) / (2 * var_beta)
+        if prior_sd is not None:
+            logw = logw - grid**2 / (2 * (prior_sd * r) ** 2)
+        w = np.exp(logw - logw.max())
+        w /= w.sum()
+        c = np.sqrt(1.0 - (grid / r) ** 2)
+        cos_m = float(w @ c)
+        cos_var = float(w @ (c - cos_m) ** 2)
+        return speed * cos_m, float(cos_m**2 * (u @ dv_cov @ u) + speed**2 * cos_var)
     ratio2 = min(beta2 / r**2, 1.0)
     cos = float(np.sqrt(1.0 - ratio2))
     closing = speed * cos
@@ -1375,6 +1422,12 @@ def find_impacts(
             xy_fit = np.where(use[:, None], xy_tr, xy_fit)
             xy_head = np.where(use[:, None], xy_tr, base)
     xy_cand = xy_head
+    if cfg.fit_occlusion_iou is not None:
+        # behind a body in front no row measures the player, whatever its foot point (round 12)
+        hidden_rows = _occluded_rows(tr, cfg.fit_occlusion_iou)
+        if hidden_rows.any():
+            xy_fit = xy_fit.copy()
+            xy_fit[hidden_rows] = np.nan
     spike = cfg.jump_m if cfg.spike_m is None else cfg.spike_m
     if spike is not None:
         fr_all = tr["frame"].to_numpy(dtype=np.int64)
@@ -1462,7 +1515,11 @@ def find_impacts(
     interp_all = tr["interpolated"].fillna(False).to_numpy(dtype=bool) if "interpolated" in tr.columns \
         else np.zeros(len(tr), dtype=bool)
     interp_by = {tid: interp_all[idx] for tid, idx in groups}
+    # round 12: the closing options may be kept to the upstream events (candidates unchanged)
+    cand_cfg = cfg if cfg.candidate_closing else replace(cfg, pre_inlier_m=None, closing_geometry="point",
+                                                          closing_prior_sd=None)
     for s in specs:
+        cc = cfg if s["source"] == "upstream" else cand_cfg
         f = s["frame"]
         f_end = s.get("pre_end", f)
         sides = [("a", s["a"])] + ([("b", s["b"])] if s["b"] is not None else [])
@@ -1475,7 +1532,7 @@ def find_impacts(
                 trim = cfg.boards_trim_sigma if s["kind"] == "player-boards" else cfg.pairs_trim_sigma
                 pre[side] = pre_impact_velocity(fr, xy, f_end, fps, W, cfg.pre_method, sigma[tid], track_id=tid,
                                                 order=cfg.pre_order, loss=cfg.pre_loss, trim_end_sigma=trim,
-                                                jump_m=cfg.jump_m, inlier_m=cfg.pre_inlier_m)
+                                                jump_m=cfg.jump_m, inlier_m=cc.pre_inlier_m)
         except VelocityError as exc:
             if s["source"] == "candidate":
                 continue  # a contact seen without a usable approach is not measured
@@ -1510,14 +1567,15 @@ def find_impacts(
             if cfg.closing_method in ("impact_parameter", "impulse"):
                 ta, tb = per_track[s["a"]], per_track[s["b"]]
                 ia, ib = ta[:2], tb[:2]
-                if cfg.pre_inlier_m is not None and pa.frames_used is not None and pb.frames_used is not None:
+                if cc.pre_inlier_m is not None and pa.frames_used is not None and pb.frames_used is not None:
                     # the impact parameter over the frames both fits kept (wrong rows left out)
                     ka, kb = np.isin(ta[0], pa.frames_used), np.isin(tb[0], pb.frames_used)
                     ia, ib = (ta[0][ka], ta[1][ka]), (tb[0][kb], tb[1][kb])
                 closing, var_c = _closing_by_impact_parameter(
                     ia[0], ia[1], ib[0], ib[1], f_end, W, dv, pa.v_cov + pb.v_cov,
-                    cfg.contact_radius_m, cfg.bias_m, sigma[s["a"]], sigma[s["b"]], cfg.impact_parameter_frames,
-                    cfg.impact_parameter_stat,
+                    cfg.contact_radius_m if cfg.closing_radius_m is None else cfg.closing_radius_m, cfg.bias_m,
+                    sigma[s["a"]], sigma[s["b"]], cfg.impact_parameter_frames,
+                    cfg.impact_parameter_stat, cc.closing_geometry, cc.closing_prior_sd,
                 )
                 if cfg.closing_method == "impulse":
                     delta = relative_velocity_change(ta[:2], tb[:2], f_end, f, fps, W, cfg.post_window_frames)
