@@ -26,8 +26,9 @@ the others did not help on the tuning seeds, docs/benchmarks/tracking.md):
   on at least half of the gap's frames, lies inside another track's detected box (that share of
   its area covered): the player was hidden by a merge — at a contact, the very rows an impact
   needs — and :func:`link_merge_gaps` / the online re-association keep it.
-  ``gap_cut_merge_other_class`` restricts that to a covering track of a *different* settled
-  class (an opponent: a contact; a teammate's box can still hide a swap).
+  ``gap_cut_merge_other_class`` restricts that to a covering box of a *different* class — by
+  its own detector class or its track's settled class (an opponent: a contact; a teammate's box
+  can still hide a swap).
 
 A track is cut into fragments at the union of the cuts; the first fragment keeps its
 ``track_id``, later fragments get new ids above every existing id.
@@ -303,7 +304,10 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
             return False
         others = others[track_ids[others] != t]
         if config.gap_cut_merge_other_class:
-            others = others[[settled.get(int(track_ids[o]), "") not in ("", cls) for o in others]]
+            # an opponent by the covering row's own detector class or its track's settled one
+            # (an online track that holds a merged box is often not settled on its player)
+            others = others[[str(labels[o]) not in ("", cls) or settled.get(int(track_ids[o]), "") not in ("", cls)
+                             for o in others]]
         if not len(others):
             return False
         area = max(float((a[2] - a[0]) * (a[3] - a[1])), 1e-9)
