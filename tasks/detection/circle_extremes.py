@@ -260,6 +260,33 @@ def rink_to_image(H_image_to_rink: npt.ArrayLike, image_wh: tuple[int, int]) -> 
     return np.asarray(G if w > 0 else -G, np.float64)
 
 
+@dataclass(frozen=True)
+class ProjectedGroup:
+    """A landmark group of the rink catalogue projected into one frame (:func:`project_group`)."""
+
+    G: FloatArray  # (3, 3) rink → image, w > 0 in front of the camera
+    names: list[str]  # the group's landmark names, catalogue order
+    uv: FloatArray  # (K, 2) their projections
+    valid: npt.NDArray[np.bool_]  # (K,) in front of the camera and finite
+    px: float  # pixels per pixel at 1280 wide (the measurement steps' scale)
+
+
+def project_group(H_image_to_rink: npt.ArrayLike, image_wh: tuple[int, int], rink: RinkTemplate,
+                  group: str) -> ProjectedGroup | None:
+    """The catalogue landmarks of ``group`` projected through a frame's camera fit; None when
+    the fit is singular. Shared by the paint-measurement steps (extremes, hash feet, crease apexes)."""
+    G = rink_to_image(H_image_to_rink, image_wh)
+    if G is None:
+        return None
+    from tasks.homography.identity import catalogue
+
+    cat = catalogue(rink)
+    sel = np.asarray(cat.group_of) == group
+    puv, pw = _apply(G, np.asarray(cat.xy, np.float64)[sel])
+    return ProjectedGroup(G, [str(n) for n in np.asarray(cat.names)[sel]], puv,
+                          (pw > 0) & np.isfinite(puv).all(axis=1), image_wh[0] / 1280.0)
+
+
 def ridge_offsets(
     image_bgr: npt.NDArray[np.uint8], guide_uv: FloatArray, normal_uv: FloatArray, search_px: float, min_contrast: float,
     max_width_px: float = np.inf,
@@ -482,17 +509,10 @@ def refine_circle_extremes(
     the module docstring); ``H_image_to_rink``: the frame's camera fit. Points of other groups
     and extremes that cannot be measured are returned unchanged; the result is sorted by score."""
     Hh, Ww = image_bgr.shape[:2]
-    G = rink_to_image(H_image_to_rink, (Ww, Hh))
-    if G is None:
+    proj = project_group(H_image_to_rink, (Ww, Hh), rink, "circle_point")
+    if proj is None:
         return points
-    px = Ww / 1280.0
-    from tasks.homography.identity import catalogue
-
-    cat = catalogue(rink)
-    cp = np.asarray(cat.group_of) == "circle_point"
-    names = [str(n) for n in np.asarray(cat.names)[cp]]
-    puv, pw = _apply(G, np.asarray(cat.xy, np.float64)[cp])
-    valid = (pw > 0) & np.isfinite(puv).all(axis=1)
+    G, names, puv, valid, px = proj.G, proj.names, proj.uv, proj.valid, proj.px
     m = config.margin_px * px
     uv = points.uv.astype(np.float64).copy()
     score = points.score.astype(np.float32).copy()

@@ -27,7 +27,7 @@ from tasks.detection.circle_extremes import (
     CircleExtremeConfig,
     _apply,
     measure_extreme,
-    rink_to_image,
+    project_group,
 )
 from tasks.detection.types import LandmarkDetections
 from tasks.errors import InvalidArgumentError
@@ -102,17 +102,10 @@ def refine_crease_apexes(
     """One frame's ``points`` with the crease apexes' detections moved onto the measured apex
     (see the module docstring); other points unchanged, same order."""
     Hh, Ww = image_bgr.shape[:2]
-    G = rink_to_image(H_image_to_rink, (Ww, Hh))
-    if G is None:
+    proj = project_group(H_image_to_rink, (Ww, Hh), rink, "crease_point")
+    if proj is None:
         return points
-    px = Ww / 1280.0
-    from tasks.homography.identity import catalogue
-
-    cat = catalogue(rink)
-    sel = np.asarray(cat.group_of) == "crease_point"
-    names = [str(n) for n in np.asarray(cat.names)[sel]]
-    puv, pw = _apply(G, np.asarray(cat.xy, np.float64)[sel])
-    valid = (pw > 0) & np.isfinite(puv).all(axis=1)
+    G, names, puv, valid, px = proj.G, proj.names, proj.uv, proj.valid, proj.px
     m = config.margin_px * px
     uv = points.uv.astype(np.float64).copy()
     is_cr = np.asarray(points.group) == "crease_point"

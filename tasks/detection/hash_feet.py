@@ -41,8 +41,8 @@ from tasks.detection.circle_extremes import (
     _circle_uv,
     circle_extremes,
     circle_radius_px,
+    project_group,
     ridge_offsets,
-    rink_to_image,
 )
 from tasks.detection.types import LandmarkDetections
 from tasks.errors import InvalidArgumentError
@@ -354,17 +354,10 @@ def refine_hash_feet(
     module docstring); ``H_image_to_rink``: the frame's camera fit. Other points and feet that
     cannot be measured are unchanged; the result is sorted by score."""
     Hh, Ww = image_bgr.shape[:2]
-    G = rink_to_image(H_image_to_rink, (Ww, Hh))
-    if G is None:
+    proj = project_group(H_image_to_rink, (Ww, Hh), rink, "circle_point")
+    if proj is None:
         return points
-    px = Ww / 1280.0
-    from tasks.homography.identity import catalogue
-
-    cat = catalogue(rink)
-    cp = np.asarray(cat.group_of) == "circle_point"
-    names = [str(x) for x in np.asarray(cat.names)[cp]]
-    puv, pw = _apply(G, np.asarray(cat.xy, np.float64)[cp])
-    valid = (pw > 0) & np.isfinite(puv).all(axis=1)
+    G, names, puv, valid, px = proj.G, proj.names, proj.uv, proj.valid, proj.px
     m = config.margin_px * px
     uv = points.uv.astype(np.float64).copy()
     score = points.score.astype(np.float32).copy()
