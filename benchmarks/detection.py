@@ -626,10 +626,23 @@ def extreme_hit_rates(clips: list[dict[str, Any]], points: dict[tuple[int, int],
     return {m: {k: {"n": len(v), "hit": float(np.mean(v))} for k, v in d.items()} for m, d in acc.items()}
 
 
+def _mode_scores(clips: list[dict[str, Any]], pts: dict[tuple[int, int], Any]) -> dict[str, Any]:
+    """≤3 / ≤5 px scores of points ``pts`` ((seed, frame) → points) at the sampled frames, per mode and ``all``."""
+    from tasks.detection.metrics import landmark_scores as scores
+
+    out: dict[str, Any] = {}
+    for mode in (*MODES, "all"):
+        cs = [c for c in clips if mode in ("all", c["mode"])]
+        if cs:
+            p = [pts[(c["seed"], k)] for c in cs for k in c["sample"]]
+            t = [c["truth"][k] for c in cs for k in c["sample"]]
+            out[mode] = {"3px": scores(p, t, 3.0), "5px": scores(p, t, 5.0)}
+    return out
+
+
 def context_extremes_report(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """Scores of the ``check`` detector and of each circle-extreme variant at the sampled frames:
     per mode and ``all``, ≤3 / ≤5 px and precision, plus hit rates by extreme name."""
-    from tasks.detection.metrics import landmark_scores as scores
 
     base = {(c["seed"], k): c["check"][k] for c in clips for k in c["sample"]}
     runs = {"check (default)": (base, 0.0)}
@@ -638,13 +651,7 @@ def context_extremes_report(clips: list[dict[str, Any]], variants: dict[str, dic
     rep: dict[str, Any] = {}
     for name, (pts, ms) in runs.items():
         r: dict[str, Any] = {"step_cpu_ms_per_frame": ms, "by_name": extreme_hit_rates(clips, pts)}
-        for mode in (*MODES, "all"):
-            cs = [c for c in clips if mode in ("all", c["mode"])]
-            if not cs:
-                continue
-            p = [pts[(c["seed"], k)] for c in cs for k in c["sample"]]
-            t = [c["truth"][k] for c in cs for k in c["sample"]]
-            r[mode] = {"3px": scores(p, t, 3.0), "5px": scores(p, t, 5.0)}
+        r.update(_mode_scores(clips, pts))
         rep[name] = r
     return rep
 
@@ -706,7 +713,6 @@ def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[di
 def context_r12_report(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """:func:`context_extremes_report` for the Round-12 variants (plus hit rates of hash feet and
     spots by mode)."""
-    from tasks.detection.metrics import landmark_scores as scores
     from tasks.detection.metrics import match_landmarks
 
     base = {(c["seed"], k): c["check"][k] for c in clips for k in c["sample"]}
@@ -726,13 +732,7 @@ def context_r12_report(clips: list[dict[str, Any]], variants: dict[str, dict[str
                         d = r["by_kind"].setdefault(c["mode"], {}).setdefault(kind, [0, 0])
                         d[0] += 1
                         d[1] += int(np.isfinite(e))
-        for mode in (*MODES, "all"):
-            cs = [c for c in clips if mode in ("all", c["mode"])]
-            if not cs:
-                continue
-            p = [pts[(c["seed"], k)] for c in cs for k in c["sample"]]
-            t = [c["truth"][k] for c in cs for k in c["sample"]]
-            r[mode] = {"3px": scores(p, t, 3.0), "5px": scores(p, t, 5.0)}
+        r.update(_mode_scores(clips, pts))
         rep[name] = r
     return rep
 
