@@ -271,8 +271,9 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
     ``gap_cut_near_m`` of this track's row k−1 (on that frame) or row k (on that frame) — unless
     (``gap_cut_merge_cover`` > 0 and ``xyxy`` given) row k−1's or row k's box, or the box
     interpolated between them on at least half of the gap's frames, is covered to that share of
-    its area by another track's box of its frame (of a different settled class with
-    ``gap_cut_merge_other_class``): a merge, not an ambiguous re-acquisition."""
+    its area by another track's box of its frame (with ``gap_cut_merge_other_class``, a box of
+    a different class by its own detector class or its track's settled class): a merge, not an
+    ambiguous re-acquisition."""
     out: dict[int, list[int]] = {}
     if config.gap_cut_frames <= 0 or len(track_ids) == 0:
         return out
@@ -282,7 +283,9 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
     ok = np.isfinite(xy).all(axis=1)
     order = np.argsort(frames, kind="stable")
     _, first = np.unique(frames[order], return_index=True)
+    rows_by_frame: dict[int, npt.NDArray[np.intp]] = {}  # every row of the frame (the merge guard)
     for rows in np.split(order, first[1:]):
+        rows_by_frame[int(frames[rows[0]])] = rows
         rows = rows[ok[rows]]
         if len(rows):
             by_frame[int(frames[rows[0]])] = rows
@@ -296,7 +299,6 @@ def gap_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels:
         return bool(len(sel)) and float(np.min(np.linalg.norm(xy[sel] - xy[row], axis=1))) <= config.gap_cut_near_m
 
     boxes = None if xyxy is None or config.gap_cut_merge_cover <= 0 else np.asarray(xyxy, dtype=float)
-    rows_by_frame = {int(f): r for f, r in zip(frames[order][first], np.split(order, first[1:]), strict=True)}
 
     def covered_box(frame: int, a: FloatArray, t: int, cls: str) -> bool:
         others = rows_by_frame.get(frame)
