@@ -61,6 +61,7 @@ from tasks.impacts import find_impacts  # noqa: E402
 from tasks.rink import RinkTemplate  # noqa: E402
 from tasks.synth.config import ClipConfig  # noqa: E402
 from tasks.synth.truth import load_truth  # noqa: E402
+from tasks.velocity.bands import BANDS, bands_of  # noqa: E402
 
 FPS = 30.0
 DEFAULT_METHOD = {"kalman-ca (default)": {"method": "kalman"}}
@@ -263,6 +264,7 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
     for name, kw in variants.items():
         rows: list[dict[str, Any]] = []
         tp = nc = found = n_scr = n_obs = found_obs = n_view = found_view = 0
+        by_band: dict[str, list[int]] = {b: [0, 0] for b in BANDS}  # in-view scripted: [n, found] by true closing
         cand_rows: list[pd.DataFrame] = []
         t0 = time.perf_counter()
         for c in clips:
@@ -293,6 +295,11 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
                 view = in_view(c["objects"], timp)
                 n_view += sum(v for v, sc in zip(view, m["t_scripted"], strict=True) if sc)
                 found_view += sum(f for f, v, sc in zip(m["t_found"], view, m["t_scripted"], strict=True) if sc and v)
+                bands = bands_of(np.clip(timp["closing_velocity_mps"].to_numpy(float), 0.0, None))
+                for f, v, sc, b in zip(m["t_found"], view, m["t_scripted"], bands, strict=True):
+                    if sc and v and b in by_band:
+                        by_band[b][0] += 1
+                        by_band[b][1] += int(f)
                 ratio = cand.attrs.get("impulse_ratio", {})
                 brake = cand.attrs.get("brake_ratio", {})
                 cand_rows.append(cand.assign(clip=c["clip"], hit=m["c_hit"],
@@ -315,7 +322,7 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
             cr["err"] = cr["est"] - cr["true"]
             out.update(_closing_stats(cr))
         if cands:
-            out["candidates"] = _candidate_stats(found, n_scr, found_obs, n_obs, found_view, n_view, tp, nc)
+            out["candidates"] = _candidate_stats(found, n_scr, found_obs, n_obs, found_view, n_view, tp, nc, by_band)
         out["closing_rows"] = cr
         out["cand_rows"] = pd.concat(cand_rows, ignore_index=True) if cand_rows else pd.DataFrame()
         res[name] = out
@@ -336,11 +343,18 @@ def _closing_stats(cr: pd.DataFrame) -> dict[str, Any]:
 
 
 def _candidate_stats(found: int, n_scr: int, found_obs: int, n_obs: int, found_view: int, n_view: int, tp: int,
-                     nc: int) -> dict[str, Any]:
-    return {"recall": found / max(n_scr, 1), "found": found, "n_scripted": n_scr,
-            "recall_observable": found_obs / max(n_obs, 1), "found_observable": found_obs, "n_observable": n_obs,
-            "recall_in_view": found_view / max(n_view, 1), "found_in_view": found_view, "n_in_view": n_view,
-            "precision": tp / max(nc, 1), "tp": tp, "n_cand": nc}
+                     nc: int, by_band: dict[str, list[int]] | None = None) -> dict[str, Any]:
+    """Candidate recall (all scripted, observable, in view), precision, and the in-view recall by
+    the impact's true closing-velocity band (``in_view_by_band``: band → {n, found, recall})."""
+    out: dict[str, Any] = {
+        "recall": found / max(n_scr, 1), "found": found, "n_scripted": n_scr,
+        "recall_observable": found_obs / max(n_obs, 1), "found_observable": found_obs, "n_observable": n_obs,
+        "recall_in_view": found_view / max(n_view, 1), "found_in_view": found_view, "n_in_view": n_view,
+        "precision": tp / max(nc, 1), "tp": tp, "n_cand": nc}
+    if by_band is not None:
+        out["in_view_by_band"] = {b: {"n": n, "found": f, "recall": f / n if n else float("nan")}
+                                  for b, (n, f) in by_band.items()}
+    return out
 
 
 def pool_results(per_set: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -358,9 +372,11 @@ def pool_results(per_set: dict[str, dict[str, Any]]) -> dict[str, Any]:
             out.update(_closing_stats(cr))
         cs = [o["candidates"] for o in outs if "candidates" in o]
         if cs:
+            bb = {b: [sum(c["in_view_by_band"][b]["n"] for c in cs), sum(c["in_view_by_band"][b]["found"] for c in cs)]
+                  for b in BANDS} if all("in_view_by_band" in c for c in cs) else None
             out["candidates"] = _candidate_stats(*(sum(c[k] for c in cs) for k in (
                 "found", "n_scripted", "found_observable", "n_observable", "found_in_view", "n_in_view", "tp",
-                "n_cand")))
+                "n_cand")), bb)
         out["closing_rows"] = cr
         crows = [o["cand_rows"] for o in outs if len(o["cand_rows"])]
         out["cand_rows"] = pd.concat(crows, ignore_index=True) if crows else pd.DataFrame()
@@ -706,6 +722,9 @@ def print_results(res: dict[str, Any]) -> None:
                          f"{c['recall_observable']:.2f} = {c['found_observable']}/{c['n_observable']}; in view "
                          f"{c['recall_in_view']:.2f} = {c['found_in_view']}/{c['n_in_view']}) "
                          f"precision {c['precision']:.2f} ({c['tp']}/{c['n_cand']})")
+            if "in_view_by_band" in c:
+                parts.append("in view by true closing band: " + ", ".join(
+                    f"{b} {v['found']}/{v['n']}" for b, v in c["in_view_by_band"].items() if v["n"]))
         parts.append(f"[{out['seconds']:.0f} s]")
         print(" | ".join(parts), flush=True)
 
