@@ -220,6 +220,8 @@ def impacts_task(
             upstream_events=events, game_id=game_id, H=H, **kwargs,
         )
         dropped = [str(m) for m in impacts.attrs.get("dropped_events", [])]
+        for msg in impacts.attrs.get("carried_events", []):
+            get_run_logger().info("game %s: upstream event matched to a box carried forward: %s", game_id, msg)
         impacts.attrs, player_impacts.attrs = {}, {}
         with atomic_path(out_b) as tmp:
             player_impacts.to_parquet(tmp, index=False)

@@ -1508,6 +1508,7 @@ def find_impacts(
     impacts: list[dict[str, Any]] = []
     players: list[dict[str, Any]] = []
     dropped: list[str] = list(ev.attrs.get("unmatched", [])) if upstream_events is not None else []
+    carried: list[str] = list(ev.attrs.get("carried", [])) if upstream_events is not None else []
     W = cfg.pre_window_frames
     ratios: dict[str, float] = {}
     brakes: dict[str, float] = {}
@@ -1695,6 +1696,7 @@ def find_impacts(
     pim = pim.sort_values(["frame", "impact_id", "side"]).reset_index(drop=True)
     imp = imp[list(IMPACT_COLUMNS)]
     imp.attrs["dropped_events"] = dropped
+    imp.attrs["carried_events"] = carried
     imp.attrs["deduplicated"] = deduplicated
     imp.attrs["impulse_ratio"] = {k: v for k, v in ratios.items() if k in set(imp["impact_id"])}
     imp.attrs["brake_ratio"] = {k: v for k, v in brakes.items() if k in set(imp["impact_id"])}

@@ -164,7 +164,13 @@ def match_events(
     among containing boxes the one whose centre is nearest wins).
 
     A player given by track id must have a box within ``frame_tolerance`` frames before the
-    event frame (at contact the player is often hidden behind the other one).
+    event frame (at contact the player is often hidden behind the other one). For the same
+    reason, an image point that no box of the event frame is near (≤ ``max_match_px``) is
+    matched, as a fallback, to the *carried* boxes of the tracks that have no box at the event
+    frame but one within ``frame_tolerance`` frames before it: each such track's last box moved
+    to the event frame by its box's mean motion over its last (up to 5) rows. Matches made this
+    way are listed in ``result.attrs['carried']``; a point that a box of the event frame is near
+    is always matched to that box, as without the fallback.
 
     Returns the events with ``frame`` filled and ``track_a`` / ``track_b`` (Int64, NA for a
     one-player event) and ``match_px_a`` / ``match_px_b`` (pixel distance, 0 for track ids).
@@ -184,13 +190,16 @@ def match_events(
     by_frame = {int(f): g for f, g in tracks.groupby("frame")}
     known_tracks = set(tracks["track_id"].tolist())
     track_frames = {tid: g["frame"].to_numpy(dtype=np.int64) for tid, g in tracks.groupby("track_id")}
+    track_boxes = {tid: g.sort_values("frame") for tid, g in tracks.groupby("track_id")}
+    carried: list[str] = []
     track_out: dict[str, list[Any]] = {"a": [], "b": []}
     dist_out: dict[str, list[float]] = {"a": [], "b": []}
     keep: list[int] = []
     unmatched: list[str] = []
     for i, row in ev.iterrows():
         try:
-            a_b = _match_row(row, int(i), by_frame, known_tracks, track_frames, max_match_px, frame_tolerance)
+            a_b = _match_row(row, int(i), by_frame, known_tracks, track_frames, max_match_px, frame_tolerance,
+                             track_boxes, carried)
         except UnmatchedEventError as exc:
             if on_unmatched == "raise":
                 raise
@@ -206,7 +215,45 @@ def match_events(
     ev["match_px_a"] = dist_out["a"]
     ev["match_px_b"] = dist_out["b"]
     ev.attrs["unmatched"] = unmatched
+    ev.attrs["carried"] = carried
     return ev
+
+
+def carried_boxes(
+    track_boxes: dict[Any, pd.DataFrame], frame: int, frame_tolerance: int, exclude: set[Any] | None = None,
+    motion_rows: int = 5,
+) -> tuple[list[Any], np.ndarray, np.ndarray]:
+    """(track ids, (M, 4) boxes, (M,) ages in frames) of the tracks with no box at ``frame`` but
+    one within ``frame_tolerance`` frames before it: the last box moved to ``frame`` by the mean
+    per-frame motion of the box over the track's last ``motion_rows`` rows (no motion from a
+    single row). Tracks in ``exclude`` are skipped."""
+    tids: list[Any] = []
+    boxes: list[np.ndarray] = []
+    ages: list[int] = []
+    for tid, g in track_boxes.items():
+        if exclude and tid in exclude:
+            continue
+        fr = g["frame"].to_numpy(dtype=np.int64)
+        if (fr == frame).any():
+            continue
+        before = np.flatnonzero((fr < frame) & (fr >= frame - frame_tolerance))
+        if len(before) == 0:
+            continue
+        last = before[-motion_rows:]
+        xy = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)[last]
+        if not np.isfinite(xy).all():
+            keep = np.isfinite(xy).all(axis=1)
+            xy, last = xy[keep], last[keep]
+            if len(last) == 0:
+                continue
+        age = int(frame - fr[last[-1]])
+        box = xy[-1].copy()
+        if len(last) >= 2 and fr[last[-1]] > fr[last[0]]:
+            box += (xy[-1] - xy[0]) / float(fr[last[-1]] - fr[last[0]]) * age
+        tids.append(tid)
+        boxes.append(box)
+        ages.append(age)
+    return tids, (np.array(boxes, dtype=float).reshape(-1, 4)), np.array(ages, dtype=np.int64)
 
 
 def _match_row(
@@ -217,8 +264,11 @@ def _match_row(
     track_frames: dict[Any, np.ndarray],
     max_match_px: float,
     frame_tolerance: int,
+    track_boxes: dict[Any, pd.DataFrame] | None = None,
+    carried: list[str] | None = None,
 ) -> list[tuple[Any, float]]:
-    """[(track, match px) for a, b] of one event row."""
+    """[(track, match px) for a, b] of one event row (``track_boxes``: per-track rows sorted by
+    frame, for the carried-box fallback; ``carried`` collects its messages)."""
     out: list[tuple[Any, float]] = []
     f = int(row["frame"])
     where = f"event row {i} (event {row['event_id']}, game {row['game_id']}, frame {f})"
@@ -237,22 +287,46 @@ def _match_row(
                 )
             out.append((tid, 0.0))
         elif np.isfinite(u):
-            if g is None or len(g) == 0:
-                raise UnmatchedEventError(f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px: no track boxes at this frame")
-            if side == "b" and pd.notna(out[0][0]):
-                g = g[g["track_id"] != out[0][0]]  # player b is not player a
-                if len(g) == 0:
-                    raise UnmatchedEventError(f"{where}: player_b point ({u:.0f}, {v:.0f}) px: no other track box at this frame")
-            boxes = g[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
-            d = _point_box_distance(u, v, boxes)
-            centre = np.hypot((boxes[:, 0] + boxes[:, 2]) / 2 - u, (boxes[:, 1] + boxes[:, 3]) / 2 - v)
-            k = int(np.lexsort((centre, d))[0])
-            if d[k] > max_match_px:
+            other = out[0][0] if side == "b" and pd.notna(out[0][0]) else None
+            gs = g if g is not None else None
+            if gs is not None and other is not None:
+                gs = gs[gs["track_id"] != other]  # player b is not player a
+            best: tuple[Any, float] | None = None
+            nearest = np.inf
+            if gs is not None and len(gs):
+                boxes = gs[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float)
+                d = _point_box_distance(u, v, boxes)
+                centre = np.hypot((boxes[:, 0] + boxes[:, 2]) / 2 - u, (boxes[:, 1] + boxes[:, 3]) / 2 - v)
+                k = int(np.lexsort((centre, d))[0])
+                nearest = float(d[k])
+                if d[k] <= max_match_px:
+                    best = (gs["track_id"].iloc[k], float(d[k]))
+            if best is None and track_boxes is not None and frame_tolerance > 0:
+                # fallback: the player is hidden at the event frame; tracks seen just before it
+                tids, cboxes, ages = carried_boxes(track_boxes, f, frame_tolerance,
+                                                   exclude={other} if other is not None else None)
+                if len(tids):
+                    d = _point_box_distance(u, v, cboxes)
+                    centre = np.hypot((cboxes[:, 0] + cboxes[:, 2]) / 2 - u, (cboxes[:, 1] + cboxes[:, 3]) / 2 - v)
+                    k = int(np.lexsort((centre, d))[0])
+                    if d[k] <= max_match_px:
+                        best = (tids[k], float(d[k]))
+                        if carried is not None:
+                            carried.append(f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px matched to track "
+                                           f"{tids[k]}'s box carried {int(ages[k])} frame(s) forward ({d[k]:.0f} px)")
+                    else:
+                        nearest = min(nearest, float(d[k]))
+            if best is None:
+                if not np.isfinite(nearest):
+                    what = "no other track box" if other is not None and g is not None and len(g) else "no track boxes"
+                    raise UnmatchedEventError(
+                        f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px: {what} at this frame "
+                        f"or in the {frame_tolerance} frames before")
                 raise UnmatchedEventError(
                     f"{where}: player_{side} point ({u:.0f}, {v:.0f}) px matches no track box: "
-                    f"nearest is {d[k]:.0f} px away (max_match_px={max_match_px:g})"
+                    f"nearest is {nearest:.0f} px away (max_match_px={max_match_px:g})"
                 )
-            out.append((g["track_id"].iloc[k], float(d[k])))
+            out.append(best)
         else:
             out.append((pd.NA, np.nan))
     a, b = out[0][0], out[1][0]
