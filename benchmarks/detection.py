@@ -687,6 +687,11 @@ def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[di
     hcfg = None if variant.get("hash") is None else HashFootConfig(**variant["hash"])
     scfg = None if variant.get("spot") is None else SpotCentreConfig(**variant["spot"])
     ccfg = None if variant.get("crease") is None else CreaseApexConfig(**variant["crease"])
+    lcfg = None
+    if variant.get("local") is not None:  # Round 13 (R13_VARIANTS): camera-free extremes, last
+        from tasks.detection.local_extremes import LocalExtremeConfig, refine_local_extremes
+
+        lcfg = LocalExtremeConfig(**variant["local"])
     out: dict[tuple[int, int], Any] = {}
     cpu, n = 0.0, 0
     for c in clips:
@@ -704,10 +709,41 @@ def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[di
                 lm = refine_crease_apexes(img, lm, H, c["rink"], ccfg)
             if scfg is not None:
                 lm = refine_spots(img, lm, H, c["rink"], scfg)
+            if lcfg is not None:
+                lm = refine_local_extremes(img, lm, H, c["rink"], lcfg)
             cpu += time.process_time() - t
             n += 1
             out[(c["seed"], k)] = lm
     return out, 1000 * cpu / max(n, 1)
+
+
+#: Round 13 candidates: the 0.8.0 default (r11 extremes + spot centres) and the same plus the
+#: camera-free extremes (:func:`tasks.detection.local_extremes.refine_local_extremes`, last), in
+#: frames with no fit (the module default) and in every frame (``only_no_fit`` false, the Round-13
+#: candidate); "local": LocalExtremeConfig overrides. Collect with ``--context-decode circle_extremes=false``.
+R13_VARIANTS: dict[str, dict[str, Any]] = {
+    "0.8.0 default (r11 + spot_centres)": {"extremes": R11_EXTREMES, "hash": None, "spot": {}},
+    "r13 local extremes, no-fit frames (local_extremes)": {"extremes": R11_EXTREMES, "hash": None, "spot": {}, "local": {}},
+    "r13 local extremes, all frames (candidate: + only_no_fit false)": {
+        "extremes": R11_EXTREMES, "hash": None, "spot": {}, "local": {"only_no_fit": False}},
+}
+
+
+def print_r13_report(rep: dict[str, Any]) -> None:
+    print("| mode | variant | ≤3 px | ≤5 px | precision@3 px | circle extremes ≤3 px | spots ≤3 px | step ms/frame |")
+    print("|---|---|---|---|---|---|---|---|")
+    for mode in (*MODES, "all"):
+        for name, r in rep.items():
+            if mode not in r:
+                continue
+            a, b = r[mode]["3px"], r[mode]["5px"]
+            byn = {k: v for k, v in r["by_name"].get(mode, {}).items() if k != "other"}
+            n_ex = sum(v["n"] for v in byn.values())
+            ex = f"{sum(v['n'] * v['hit'] for v in byn.values()) / n_ex:.3f} ({n_ex})" if n_ex and mode != "all" else ""
+            bk = r["by_kind"].get(mode, {})
+            sp = f"{bk['spot'][1] / bk['spot'][0]:.3f} ({bk['spot'][0]})" if "spot" in bk and mode != "all" else ""
+            ms = f"{r['step_cpu_ms_per_frame']:.1f}" if mode == "all" else ""
+            print(f"| {mode} | {name} | {a['recall']:.3f} | {b['recall']:.3f} | {a['precision']:.3f} | {ex} | {sp} | {ms} |")
 
 
 def context_r12_report(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -848,10 +884,13 @@ def context_main(args: Any) -> None:
                              "register": 1000 * sum(c["cpu_register_s"] for c in every) / nfr},
         "variants": {},
     }
-    if args.context_variants in ("extremes", "r12"):
+    if args.context_variants in ("extremes", "r12", "r13"):
         if args.context_variants == "r12":
             rep = context_r12_report(every, R12_VARIANTS)
             print_r12_report(rep)
+        elif args.context_variants == "r13":
+            rep = context_r12_report(every, R13_VARIANTS)
+            print_r13_report(rep)
         else:
             rep = context_extremes_report(every, EXTREME_VARIANTS)
             print_extremes_report(rep)
@@ -926,10 +965,11 @@ def main() -> None:
                     help="only run (and cache) the context clips; score nothing (held-out sets before their one look)")
     ap.add_argument("--context-images", action="store_true",
                     help="keep the sampled frames (PNG) in the context cache (Round 10: circle extremes scored post hoc)")
-    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes", "r12"), default="base",
+    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes", "r12", "r13"), default="base",
                     help="detector / after-localisation step pairs scored (--context); extremes (Round 10): the default "
                          "detector (check) vs its circle extremes measured on the arc (needs --context-images caches); r12 (Round 12): "
-                         "the 0.7.0 extremes plus hash feet / crease apexes / spot centres measured on the paint")
+                         "the 0.7.0 extremes plus hash feet / crease apexes / spot centres measured on the paint; r13 (Round 13): the "
+                         "0.8.0 default vs the same plus the camera-free circle extremes (local_extremes)")
     ap.add_argument("--context-decode", nargs="+", default=None, metavar="KEY=VALUE",
                     help="Round 11: collect the context runs with these fields of the refiner's decoding on top of the "
                          "manifest's (JSON values), e.g. temporal_camera=true; the cache key records them. Score the "

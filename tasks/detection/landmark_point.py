@@ -139,6 +139,14 @@ class LandmarkPointDecodeConfig:
             goal creases' apex detections are moved onto the apex measured on the painted arc
             (:func:`tasks.detection.crease_apex.refine_crease_apexes`, frames with a fit). False: off.
         crease_apex_options: overrides of :class:`~tasks.detection.crease_apex.CreaseApexConfig`.
+        local_extremes: when True (Round 13), after the spots, in frames where the check has no
+            camera fit, the faceoff-circle extremes are measured camera-free: each measured spot's
+            circle is fitted on its painted arc, the circle's image and its centre's image give a
+            local homography up to a rotation, the refiner's ``circle_point`` peaks on the arc fix
+            the rotation, and the extremes are measured on the arc with it
+            (:func:`tasks.detection.local_extremes.refine_local_extremes`). False: off.
+        local_extremes_options: overrides of
+            :class:`~tasks.detection.local_extremes.LocalExtremeConfig`.
         geometry_cold_min_margin: when set (Round 11), the check's cold start (no prior) accepts
             the best identity hypothesis when it explains at least this many more landmarks than
             the runner-up (the identity search's ``min_margin``, 1.0 by default; 0: also mirror-
@@ -178,6 +186,8 @@ class LandmarkPointDecodeConfig:
     spot_centre_options: tuple[tuple[str, Any], ...] = ()
     crease_apexes: bool = False
     crease_apex_options: tuple[tuple[str, Any], ...] = ()
+    local_extremes: bool = False
+    local_extremes_options: tuple[tuple[str, Any], ...] = ()
 
     def group_thresholds(self) -> FloatArray:
         """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
@@ -212,7 +222,8 @@ class LandmarkPointDecodeConfig:
                 raise InvalidArgumentError("temporal_camera_options", dict(topts_norm), "fields of TemporalCameraConfig") from exc
         for field_name, cls_path in (("hash_feet_options", "tasks.detection.hash_feet:HashFootConfig"),
                                      ("spot_centre_options", "tasks.detection.spot_centre:SpotCentreConfig"),
-                                     ("crease_apex_options", "tasks.detection.crease_apex:CreaseApexConfig")):
+                                     ("crease_apex_options", "tasks.detection.crease_apex:CreaseApexConfig"),
+                                     ("local_extremes_options", "tasks.detection.local_extremes:LocalExtremeConfig")):
             o = getattr(self, field_name)
             oitems = o.items() if isinstance(o, dict) else o
             o_norm = tuple(sorted((str(k), v) for k, v in oitems))
@@ -960,6 +971,11 @@ class LandmarkPointRefiner:
                 from tasks.detection import spot_centre as sc
 
                 merged = sc.refine_spots(f, merged, fit_H, config=sc.SpotCentreConfig(**dict(cfg.spot_centre_options)))
+            if cfg.local_extremes:
+                from tasks.detection import local_extremes as le
+
+                merged = le.refine_local_extremes(f, merged, fit_H,
+                                                  config=le.LocalExtremeConfig(**dict(cfg.local_extremes_options)))
             weak = LandmarkDetections.empty() if cfg.weak_threshold is None else \
                 allweak[np.flatnonzero(allweak.score >= cfg.weak_threshold)]
             records.append(RefinerRecord(inp.first, unchecked, weak, fit_H, carried, age))
