@@ -166,6 +166,56 @@ METHODS: dict[str, dict[str, Any]] = {
 }
 
 
+#: environment variable adding estimator variants to :data:`METHODS` (round 13): ``label:kw=v,kw=v``
+#: entries joined by ``;``, e.g. ``ends ca30:end_model=ca,end_q=30,end_frames=20``; values are
+#: ints, floats, ``none`` or strings. Unset: the benchmark and its output are unchanged.
+VARIANTS_ENV = "RINKFLOW_VELOCITY_VARIANTS"
+
+
+def _parse_value(v: str) -> Any:
+    v = v.strip()
+    if v.lower() == "none":
+        return None
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return v
+
+
+def env_variants(spec: str | None = None) -> dict[str, dict[str, Any]]:
+    """Estimator variants from :data:`VARIANTS_ENV` (or ``spec``): label → estimate_velocities
+    keywords (``method`` kalman unless given)."""
+    import os
+
+    spec = os.environ.get(VARIANTS_ENV, "") if spec is None else spec
+    out: dict[str, dict[str, Any]] = {}
+    for entry in filter(None, (e.strip() for e in spec.split(";"))):
+        label, _, kws = entry.partition(":")
+        kw: dict[str, Any] = {"method": "kalman"}
+        for part in filter(None, (p.strip() for p in kws.split(","))):
+            k, _, v = part.partition("=")
+            kw[k.strip()] = _parse_value(v)
+        out[label.strip()] = kw
+    return out
+
+
+def segment_end_figures(m: pd.DataFrame, frames: int = 15) -> dict[str, float]:
+    """Per-frame figures on the rows ≤ ``frames`` from their segment's start or end (correct
+    identity and all): rows, band agreement, MAE, CI95 coverage."""
+    g = m.groupby(["clip", "track_id", "segment"])["frame"]
+    end = (np.minimum(m["frame"] - g.transform("min"), g.transform("max") - m["frame"]) <= frames).to_numpy()
+    err = np.abs(m["speed_mps"] - m["true_speed"]).to_numpy()
+    hits = _band_hits(m["true_speed"], m["speed_mps"])
+    same = (m["iou"] >= 0.5).to_numpy() & end
+    return {"n": int(end.sum()), "band_agreement": float(hits[end].mean()) if end.any() else float("nan"),
+            "mae_mps": float(err[end].mean()) if end.any() else float("nan"),
+            "ci_coverage": float((err[end] <= m["speed_ci95_mps"].to_numpy()[end]).mean()) if end.any() else float("nan"),
+            "n_same_identity": int(same.sum()),
+            "band_agreement_same_identity": float(hits[same].mean()) if same.any() else float("nan")}
+
+
 def _share_cis(hits: np.ndarray) -> dict[str, Any]:
     """Share of hits with its percentile-bootstrap and exact (Clopper–Pearson) 95 % intervals;
     the bootstrap collapses to a point at 0 % or 100 %, the exact one does not."""
@@ -403,14 +453,17 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
                     "player_b_track_id": [None if b < 0 else int(b) for b in scripted["object_b"]],
                     "contact_type": ["shoulder" if b >= 0 else "boards" for b in scripted["object_b"]],
                 })
-                for label, vtab, kw in (
+                closing_arms: list[tuple[str, pd.DataFrame, dict[str, Any]]] = [
                     ("ours (default: fit 20, head-anchored)", ours, {"H": inp.H}),
                     ("ours (fit 20, box bottoms, no H)", ours, {}),
                     ("ours (fit 10, head-anchored)", ours, {"H": inp.H, "pre_window_frames": 10}),
                     ("previous (fit 10, box bottoms, no H)", ours, {"pre_window_frames": 10}),
                     ("published (difference 10, positions)", vels["window10 (published)"],
                      {"pre_method": "difference", "closing_method": "positions", "pre_window_frames": 10}),
-                ):
+                ]
+                closing_arms += [(f"{name} (fit 20, head-anchored)", vels[name], {"H": inp.H})
+                                 for name in (getattr(args, "variants", None) or {})]
+                for label, vtab, kw in closing_arms:
                     imp, _ = find_impacts(inp.tracks, vtab, 30.0, rink, ev, game_id=cfg.clip_id, candidates=False,
                                           on_unmatched="drop", **kw)
                     n_unmatched[label] = n_unmatched.get(label, 0) + len(ev) - len(imp)
@@ -438,6 +491,9 @@ def game(args: argparse.Namespace, source: Callable[..., ClipInput]) -> dict[str
         m = pd.concat(parts, ignore_index=True)
         if name == args.impact_method:
             res["miss_breakdown"] = miss_breakdown(m)
+        if getattr(args, "variants", None) and (name in args.variants or name == args.impact_method):
+            res.setdefault("variants", {})[name] = {"miss_breakdown": miss_breakdown(m),
+                                                    "segment_ends": segment_end_figures(m)}
         err = np.abs(m["speed_mps"] - m["true_speed"])
         hits = _band_hits(m["true_speed"], m["speed_mps"])
         track_key = (m["clip"].astype(str) + "/" + m["track_id"].astype(str)).to_numpy()
@@ -499,6 +555,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: study3 regions A, D × lateral, towards_camera; one game clip")
     args = ap.parse_args(argv)
+    args.variants = env_variants()
+    METHODS.update(args.variants)
     if args.quick:
         args.game_seeds, args.game_cameras = [9101], ["fixed"]
     if args.speed:
@@ -558,6 +616,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"where the band misses of {args.impact_method} come from (each row counted once, causes in order):")
         print(g["miss_breakdown"].round(3).to_string())
         g["miss_breakdown"] = g["miss_breakdown"].reset_index().to_dict(orient="records")
+        for name, vr in g.get("variants", {}).items():
+            e = vr["segment_ends"]
+            print(f"[{VARIANTS_ENV}] {name}: rows ≤ 15 frames from a segment end n={e['n']} "
+                  f"bands={e['band_agreement']:.1%} MAE={e['mae_mps']:.3f} CI95 coverage={e['ci_coverage']:.0%} | "
+                  f"correct identity n={e['n_same_identity']} bands={e['band_agreement_same_identity']:.1%}")
+            print(vr["miss_breakdown"].round(3).to_string())
+            vr["miss_breakdown"] = vr["miss_breakdown"].reset_index().to_dict(orient="records")
         print(f"scripted impacts without a usable pre-contact window (player untracked): {g['closing_unmatched']}")
         for k, r in g["closing"].items():
             print(f"closing velocity {k:40s} n={r['n']:3d} MAE={r['mae_mps']:.3f} m/s")

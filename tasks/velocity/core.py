@@ -3,6 +3,7 @@ the DataFrame entry point of docs/CONTRACTS.md §5."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -190,6 +191,9 @@ class _Segment:
     xy: FloatArray  # (G, 2) grid positions (interpolated at missing)
     cov: FloatArray  # (G, 2, 2)
     observed: npt.NDArray[np.bool_]  # (G,)
+    #: whether the end smoother (``VelocityConfig.end_model``) applies at the segment's start / end
+    blend_start: bool = True
+    blend_end: bool = True
 
 
 def _interp_rows(grid: IntArray, at: IntArray, values: FloatArray) -> FloatArray:
@@ -225,6 +229,10 @@ def estimate_tracks(
         raise InvalidArgumentError("short", short, "raise, nan")
     ids = list(track_ids) if track_ids is not None else list(range(len(inputs)))
     need = cfg.min_frames(fps)
+    # the input's frame span (end_at='clip': only segment ends on its first / last frame blend)
+    spans = [np.asarray(f) for f, _, _ in inputs]
+    span_lo = min((int(f.min()) for f in spans if len(f)), default=0)
+    span_hi = max((int(f.max()) for f in spans if len(f)), default=0)
     results: list[dict[str, Any]] = []
     segs: list[_Segment] = []
     for k, (f_in, xy_in, cov_in) in enumerate(inputs):
@@ -295,7 +303,8 @@ def estimate_tracks(
                 gxy = _interp_rows(grid, frames[rows_f], xy[rows_f])
                 gcov = _interp_rows(grid, frames[rows_f], cov[rows_f])
             res["seg"][all_rows] = si
-            segs.append(_Segment(k, all_rows, frames[all_rows] - f0, gxy, gcov, obs))
+            at_edge = (f0 == span_lo, f1 == span_hi) if cfg.end_at == "clip" else (True, True)
+            segs.append(_Segment(k, all_rows, frames[all_rows] - f0, gxy, gcov, obs, *at_edge))
         bad_nan = (~finite) & (res["seg"] < 0)
         if short == "raise" and bad_nan.any():
             bf = frames[bad_nan][:5].tolist()
@@ -372,10 +381,62 @@ def _kalman_batched(
             xs, Ps = rts_smooth(z, R, obs, 1.0 / fps, model=cfg.model, q=q0, q_scale=q_scale, v_jump_var=vj)
         if cfg.huber_k is not None:
             xs, Ps = _huber_passes(z, R, obs, xs, Ps, fps, cfg, q_scale, q0, vj)
+        v_out, vc_out = xs[..., 2:4], Ps[..., 2:4, 2:4]
+        if cfg.end_model is not None:
+            lengths = np.array([len(segs[si].observed) for si in batch])
+            sides = np.array([(segs[si].blend_start, segs[si].blend_end) for si in batch], dtype=bool)
+            v_out, vc_out = _end_blend(z, R, obs, lengths, v_out, vc_out, fps, cfg, vj, sides)
         for j, si in enumerate(batch):
             G = len(segs[si].observed)
-            out[si] = (xs[j, :G, :2], xs[j, :G, 2:4], Ps[j, :G, 2:4, 2:4])
+            out[si] = (xs[j, :G, :2], v_out[j, :G], vc_out[j, :G])
     return [o for o in out if o is not None]
+
+
+def end_weights(lengths: npt.ArrayLike, T: int, end_frames: int, sides: npt.ArrayLike | None = None) -> FloatArray:
+    """(B, T) weight of the end smoother (``VelocityConfig.end_model``): ``1 − d / end_frames``
+    at ``d`` steps from an end of a sequence of ``lengths[b]`` steps (1 at the end, 0 from
+    ``end_frames`` steps in; the larger of the two ends' weights, and 0 on the padding beyond the
+    sequence). ``sides``: None (both ends) or (B, 2) bool, whether the start / the end counts."""
+    n = np.asarray(lengths, dtype=np.int64).reshape(-1, 1)
+    sd = np.ones((len(n), 2), dtype=bool) if sides is None else np.asarray(sides, dtype=bool).reshape(-1, 2)
+    t = np.arange(T)[None, :]
+    w_start = np.clip(1.0 - t / float(end_frames), 0.0, 1.0) * sd[:, :1]
+    w_end = np.clip(1.0 - (n - 1 - t) / float(end_frames), 0.0, 1.0) * sd[:, 1:]
+    w = np.maximum(w_start, w_end)
+    return np.asarray(np.where(t < n, w, 0.0), dtype=float)
+
+
+def _end_blend(
+    z: FloatArray, R: FloatArray, obs: npt.NDArray[np.bool_], lengths: npt.NDArray[np.int64], v: FloatArray,
+    vc: FloatArray, fps: float, cfg: VelocityConfig, vj: FloatArray | None, sides: npt.NDArray[np.bool_] | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Velocities (B, T, 2) and covariances (B, T, 2, 2) with the end smoother (``cfg.end_model``,
+    ``cfg.end_q``; the same Huber pass and velocity-jump variances) blended into the rows near
+    each segment's ends by :func:`end_weights` (weight ``w``). The covariance is the two-model
+    mixture's, ``(1 − w) C + w C_e + w (1 − w) δ δᵀ`` (δ the two velocities' difference: the
+    interval widens where the smoothers disagree), raised where needed so that it is never
+    below the main smoother's ``C`` (a row whose estimate changes does not get a narrower
+    interval); rows with ``w = 0`` keep ``C`` exactly."""
+    assert cfg.end_model is not None
+    ecfg = dataclasses.replace(cfg, model=cfg.end_model, q=cfg.end_q_value, q_grid=None, process_dof=None,
+                               step_window=None, end_model=None)
+    xe, Pe = rts_smooth(z, R, obs, 1.0 / fps, model=ecfg.model, q=ecfg.q_value, v_jump_var=vj)
+    if cfg.huber_k is not None:
+        xe, Pe = _huber_passes(z, R, obs, xe, Pe, fps, ecfg, None, ecfg.q_value, vj)
+    w = end_weights(lengths, obs.shape[1], cfg.end_frames, sides)
+    ve = xe[..., 2:4]
+    v_b = (1.0 - w)[..., None] * v + w[..., None] * ve
+    # the two-model mixture's covariance (each smoother's own, plus their disagreement) …
+    dv = ve - v
+    vc_b = ((1.0 - w)[..., None, None] * vc + w[..., None, None] * Pe[..., 2:4, 2:4]
+            + (w * (1.0 - w))[..., None, None] * np.einsum("...i,...j->...ij", dv, dv))
+    # … and never below the main smoother's: adding the positive part of (main − mixture) gives a
+    # matrix above both in the Loewner order (equal to the mixture where it is already above)
+    diff = vc - vc_b
+    diff = (diff + np.swapaxes(diff, -1, -2)) / 2.0
+    lam, U = np.linalg.eigh(np.nan_to_num(diff))
+    vc_b = vc_b + np.einsum("...ik,...k,...jk->...ij", U, np.maximum(lam, 0.0), U)
+    return v_b, vc_b
 
 
 def gap_jump_variance(observed: npt.ArrayLike, v_sd_mps: float, min_frames: int = 3) -> FloatArray:

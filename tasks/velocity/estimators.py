@@ -75,6 +75,24 @@ class VelocityConfig:
             velocity variance spread over the gap's steps: players drop out of the detections
             exactly where their velocity jumps (hits, pile-ups), so the smoother should not
             tie the velocity before a gap to the velocity after it.
+        end_model: Kalman only: None (off, the default) or the motion model (``ca`` or ``cv``)
+            of a second smoother whose velocity is blended into the rows near each segment's
+            start and end (round 13, issue 6; docs/benchmarks/velocity.md "Round 13"). The
+            constant-velocity smoother is a cubic smoothing spline with natural end conditions:
+            its velocity is flat at a segment end, so a skater who speeds up or slows down there
+            gets the interior's speed (the lag bias of a one-sided smoother). A ``ca`` smoother's
+            acceleration is flat there instead, so its velocity follows a linear trend to the
+            end. The weight of the second smoother is ``1 − d / end_frames`` at ``d`` frames
+            from the nearer segment end (0 from ``end_frames`` on); the velocity covariance is
+            the two-model mixture's (both smoothers' covariances plus their disagreement), never
+            below the main smoother's, so an end row's interval does not narrow. ``end_q`` is
+            its process-noise
+            density (None: the model's default, 10 for ``ca``); the Huber pass, velocity steps
+            and gap jumps apply to it as to the main smoother. ``end_at``: ``all`` (every
+            segment end) or ``clip`` (only ends on the first or last frame of the input's frame
+            span — where the recording, not the track, stops; with one track, its own span):
+            at a track's own break (a tracker gap, a jump split, an image-border cut) the last
+            boxes are often the bad ones, and the more flexible end smoother follows them.
     """
 
     method: str = "kalman"
@@ -98,6 +116,10 @@ class VelocityConfig:
     step_gain: float = 1.0
     gap_v_sd_mps: float | None = None
     gap_min_frames: int = 3
+    end_model: str | None = None
+    end_q: float | None = None
+    end_frames: int = 20
+    end_at: str = "all"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -148,6 +170,23 @@ class VelocityConfig:
             raise InvalidArgumentError("gap_min_frames", self.gap_min_frames, "≥ 1")
         if not 1 <= self.huber_iter <= 10:
             raise InvalidArgumentError("huber_iter", self.huber_iter, "1..10")
+        if self.end_model is not None and self.end_model not in ("cv", "ca"):
+            raise InvalidArgumentError("end_model", self.end_model, "None, cv, ca")
+        if self.end_model is not None and self.method != "kalman":
+            raise InvalidArgumentError("end_model with method", (self.end_model, self.method), "method kalman")
+        if self.end_q is not None and not self.end_q > 0:
+            raise InvalidArgumentError("end_q", self.end_q, "None or > 0")
+        if not (isinstance(self.end_frames, int | np.integer) and self.end_frames >= 1):
+            raise InvalidArgumentError("end_frames", self.end_frames, "an integer ≥ 1")
+        if self.end_at not in ("all", "clip"):
+            raise InvalidArgumentError("end_at", self.end_at, "all, clip")
+
+    @property
+    def end_q_value(self) -> float:
+        """The end smoother's process-noise density (its model's default when ``end_q`` is None)."""
+        if self.end_q is not None:
+            return float(self.end_q)
+        return 10.0 if self.end_model == "ca" else 0.3
 
     @property
     def q_value(self) -> float:
