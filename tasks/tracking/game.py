@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -34,11 +35,25 @@ COLUMNS = ["frame", "track_id", "player_id", "team", "role", "x1", "y1", "x2", "
            "foot_u_px", "foot_v_px", "foot_source", "x_m", "y_m", "interpolated"]
 
 
+def _as_config(name: str, value: Any, cls: type[Any]) -> Any:
+    """A mapping of field values (a pipeline config's ``tracking_options``, e.g.
+    ``{split: {gap_cut_frames: 0}}``) → ``cls(**value)``; other values unchanged. Unknown fields
+    are a :class:`TrackingInputError` naming the valid ones."""
+    if not isinstance(value, Mapping):
+        return value
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(value) - fields)
+    if unknown:
+        raise TrackingInputError(name, f"fields of {cls.__name__} ({', '.join(sorted(fields))})", unknown)
+    return cls(**dict(value))
+
+
 def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[np.float32] | None] | None,
-               H: npt.ArrayLike | None, fps: float, config: TrackerConfig | None = None,
-               stitch: StitchConfig | bool | None = True, roster: str | Path | pd.DataFrame | None = None,
-               max_interp_s: float = 0.5, split: SplitConfig | bool = True,
-               crossing: CrossingConfig | bool = False,
+               H: npt.ArrayLike | None, fps: float, config: TrackerConfig | Mapping[str, Any] | None = None,
+               stitch: StitchConfig | Mapping[str, Any] | bool | None = True,
+               roster: str | Path | pd.DataFrame | None = None,
+               max_interp_s: float = 0.5, split: SplitConfig | Mapping[str, Any] | bool = True,
+               crossing: CrossingConfig | Mapping[str, Any] | bool = False,
                reid_features: Sequence[npt.NDArray[np.float32] | None] | None = None,
                reid: ReidUse | None = None, image_wh: tuple[int, int] | None = None) -> pd.DataFrame:
     """Track one game.
@@ -48,7 +63,9 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         features: per frame (N_f, D) appearance rows, or None (no appearance).
         H: (F, 3, 3) image→rink homographies, NaN where a frame has none; None: none at all.
         fps: frame rate.
-        config: tracker parameters (default :class:`TrackerConfig`).
+        config: tracker parameters (default :class:`TrackerConfig`). ``config``, ``stitch``,
+            ``split`` and ``crossing`` also accept a mapping of the dataclass's fields (as a
+            pipeline config's ``tracking_options`` gives them).
         stitch: True / a :class:`StitchConfig` to link fragments into ``player_id``; False to
             give every track its own ``player_id``.
         roster: optional CSV path or frame (player_id,name,team,number) adding name, number.
@@ -76,6 +93,10 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         and ``name``/``number`` with a roster);
         ``df.attrs["counters"]`` says what the tracker did with bad input.
     """
+    tracker_config: TrackerConfig | None = _as_config("config", config, TrackerConfig)
+    stitch = _as_config("stitch", stitch, StitchConfig)
+    split = _as_config("split", split, SplitConfig)
+    crossing = _as_config("crossing", crossing, CrossingConfig)
     F = len(detections)
     if features is not None and len(features) != F:
         raise TrackingInputError("features", f"{F} per-frame arrays (one per detections frame)", len(features))
@@ -88,7 +109,7 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     if reid_features is not None and len(reid_features) != F:
         raise TrackingInputError("reid_features", f"{F} per-frame arrays (one per detections frame)", len(reid_features))
     use_reid = reid is not None and reid_features is not None
-    tracker = RinkTracker(fps, config, image_wh=image_wh)
+    tracker = RinkTracker(fps, tracker_config, image_wh=image_wh)
     reid_rows: list[npt.NDArray[np.float64]] = []
     cols: dict[str, list[npt.NDArray]] = {k: [] for k in ("frame", "track_id", "det", "xyxy", "score", "role", "team",
                                                            "contact")}

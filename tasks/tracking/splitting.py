@@ -16,7 +16,7 @@ the others did not help on the tuning seeds, docs/benchmarks/tracking.md):
   of the track).
 * **rink jump** — consecutive rows whose foot points lie further apart on the ice than
   ``rink_slack_m + rink_max_speed_mps · Δt`` (no skater moves that fast).
-* **ambiguous gap** (round 9, off by default) — a track re-acquired after a gap of ≥
+* **ambiguous gap** (round 9; on by default since 0.9.0 with the round-12 merge guard) — a track re-acquired after a gap of ≥
   ``gap_cut_frames`` frames while another track of the same settled class was within
   ``gap_cut_near_m`` of it (at the last row before the gap or the first row after it): the
   online re-association could have taken the teammate (docs/benchmarks/tracking.md, round 9),
@@ -85,14 +85,15 @@ class SplitConfig:
             be ≤ ``merge_app_max`` (0: no gate) and adds ``merge_app_weight`` × it to the link
             cost (0: none). Both 0 by default (round 8, docs/benchmarks/tracking.md).
         gap_cut_frames / gap_cut_near_m: ambiguous-gap cuts (module docstring);
-            ``gap_cut_frames`` 0 disables (the default).
+            ``gap_cut_frames`` 0 disables. Defaults since 0.9.0 (docs/benchmarks/tracking.md
+            "Round 13"): 5 frames, 2 m, jump 0.75 m, merge cover 0.5 by an opponent's box.
         gap_cut_min_jump_m: an ambiguous gap is cut only where the re-acquired foot point lies
             at least this far from the constant-velocity extrapolation of the track's last
             ≤ 10 rows before the gap (≥ 3 rows; fewer: cut); 0: no such condition.
         gap_cut_merge_cover / gap_cut_merge_other_class: no ambiguous-gap cut where the box
             before or after the gap is covered to this share of its area by another track's
             box of that frame, or the box interpolated across the gap on half its frames (module
-            docstring; needs ``xyxy``); 0 disables (the default).
+            docstring; needs ``xyxy``); 0 disables.
     """
 
     min_segment_rows: int = 6
@@ -112,11 +113,11 @@ class SplitConfig:
     merge_app_max: float = 0.0
     merge_app_weight: float = 0.0
     merge_app_rows: int = 10
-    gap_cut_frames: int = 0
+    gap_cut_frames: int = 5
     gap_cut_near_m: float = 2.0
-    gap_cut_min_jump_m: float = 0.0
-    gap_cut_merge_cover: float = 0.0
-    gap_cut_merge_other_class: bool = False
+    gap_cut_min_jump_m: float = 0.75
+    gap_cut_merge_cover: float = 0.5
+    gap_cut_merge_other_class: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.merge_link_frames, int) and not isinstance(self.merge_link_frames, bool)

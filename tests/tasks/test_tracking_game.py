@@ -185,3 +185,16 @@ def test_tracking_runs_without_appearance_and_without_any_homography(clip) -> No
     assert df["x_m"].isna().all()
     assert df.attrs["counters"]["frames_without_homography"] == g.n_frames
     assert evaluate_tracks(g.objects, df, id_col="player_id")["idf1"] > 0.8
+
+
+def test_option_objects_can_be_given_as_mappings_as_a_pipeline_config_does(clip) -> None:
+    from tasks.tracking.splitting import SplitConfig
+
+    g, dets, _, feats = clip
+    as_obj = track_game(dets, feats, g.H, g.fps, split=SplitConfig(gap_cut_frames=0, min_class_llr=2.0),
+                        stitch=StitchConfig(max_gap_s=1.0))
+    as_map = track_game(dets, feats, g.H, g.fps, split={"gap_cut_frames": 0, "min_class_llr": 2.0},
+                        stitch={"max_gap_s": 1.0})
+    pd.testing.assert_frame_equal(as_obj, as_map)
+    with pytest.raises(TrackingInputError, match=r"tracking input split: expected fields of SplitConfig \(.*gap_cut_frames.*\), got \['gap_cut_frame'\]"):
+        track_game(dets, feats, g.H, g.fps, split={"gap_cut_frame": 0})

@@ -9,6 +9,13 @@ import pytest
 from tasks.errors import InvalidArgumentError
 from tasks.tracking.splitting import SplitConfig, gap_cuts, identity_labels, split_tracks
 
+#: the gap cuts without the round-12 guards (the defaults since 0.9.0 include them)
+PLAIN = {"gap_cut_min_jump_m": 0.0, "gap_cut_merge_cover": 0.0, "gap_cut_merge_other_class": False}
+
+
+def _cfg(**kw: object) -> SplitConfig:
+    return SplitConfig(**{**PLAIN, **kw})  # type: ignore[arg-type]
+
 
 def _contact(cover_team: str) -> tuple[np.ndarray, ...]:
     """Track 1 (light) seen on frames 0–19 and 28–47; track 2 (``cover_team``) whose box covers
@@ -33,12 +40,12 @@ def _contact(cover_team: str) -> tuple[np.ndarray, ...]:
 def test_a_gap_hidden_inside_an_opponents_box_is_not_cut() -> None:
     tid, fr, xy, boxes, roles, teams = _contact("dark")
     lab = identity_labels(roles, teams)
-    plain = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0)
+    plain = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0)
     assert gap_cuts(tid, fr, xy, lab, plain, boxes) == {1: [20]}  # round 9: cut (teammate 1 m away)
-    guarded = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5)
+    guarded = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5)
     assert gap_cuts(tid, fr, xy, lab, guarded, boxes) == {}
     assert gap_cuts(tid, fr, xy, lab, guarded) == {1: [20]}  # no boxes: the guard cannot look
-    opp = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5, gap_cut_merge_other_class=True)
+    opp = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5, gap_cut_merge_other_class=True)
     assert gap_cuts(tid, fr, xy, lab, opp, boxes) == {}
     new_ids, cuts = split_tracks(tid, fr, roles, teams, None, xy, 30.0, guarded, xyxy=boxes)
     assert not [c for c in cuts if c[2] == "gap"]
@@ -48,16 +55,16 @@ def test_a_gap_hidden_inside_an_opponents_box_is_not_cut() -> None:
 def test_a_teammates_box_only_keeps_the_guard_off_when_restricted_to_opponents() -> None:
     tid, fr, xy, boxes, roles, teams = _contact("light")
     lab = identity_labels(roles, teams)
-    any_cover = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5)
+    any_cover = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5)
     assert gap_cuts(tid, fr, xy, lab, any_cover, boxes) == {}
-    opp = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5, gap_cut_merge_other_class=True)
+    opp = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5, gap_cut_merge_other_class=True)
     assert gap_cuts(tid, fr, xy, lab, opp, boxes) == {1: [20]}  # a teammate's merge can hide a swap: cut
 
 
 def test_a_box_only_touching_does_not_count_as_a_merge() -> None:
     tid, fr, xy, boxes, roles, teams = _contact("dark")
     lab = identity_labels(roles, teams)
-    cfg = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.95)
+    cfg = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.95)
     boxes = boxes.copy()
     sel = (tid == 2) & (fr >= 17) & (fr <= 21)
     boxes[sel, 0] += 20  # shifted right: it covers half of track 1's last box (frame 19), not 95 %
@@ -81,8 +88,8 @@ def test_a_player_hidden_in_an_opponents_box_only_during_the_gap_is_not_cut() ->
     boxes[inside] = np.c_[95 + 2.0 * fr[inside], np.full(inside.sum(), 195.0), 140 + 2.0 * fr[inside],
                           np.full(inside.sum(), 285.0)]
     lab = identity_labels(roles, teams)
-    guarded = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5, gap_cut_merge_other_class=True)
-    assert gap_cuts(tid, fr, xy, lab, SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0), boxes) == {1: [20]}
+    guarded = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_merge_cover=0.5, gap_cut_merge_other_class=True)
+    assert gap_cuts(tid, fr, xy, lab, _cfg(gap_cut_frames=5, gap_cut_near_m=2.0), boxes) == {1: [20]}
     assert gap_cuts(tid, fr, xy, lab, guarded, boxes) == {}
     elsewhere = boxes.copy()
     elsewhere[inside, 0] += 300  # the opponent is somewhere else during the gap: an ambiguous gap, cut

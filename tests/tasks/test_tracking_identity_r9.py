@@ -12,6 +12,13 @@ from tasks.synth.camera import Camera
 from tasks.tracking import RinkTracker, TrackerConfig
 from tasks.tracking.splitting import SplitConfig, gap_cuts, identity_labels, split_tracks
 
+#: the gap cuts without the round-12 guards (the defaults since 0.9.0 include them)
+PLAIN = {"gap_cut_min_jump_m": 0.0, "gap_cut_merge_cover": 0.0, "gap_cut_merge_other_class": False}
+
+
+def _cfg(**kw: object) -> SplitConfig:
+    return SplitConfig(**{**PLAIN, **kw})  # type: ignore[arg-type]
+
 CAM = Camera(0.0, -23.0, 9.0, 0.0, 0.36, 900.0, 640, 360)
 WH = (640, 360)
 H = CAM.image_to_rink()
@@ -56,7 +63,7 @@ def test_stature_terms_need_the_image_size_and_validate() -> None:
     with pytest.raises(InvalidArgumentError, match="stature_min_samples"):
         TrackerConfig(stature_min_samples=0)
     with pytest.raises(InvalidArgumentError, match="gap_cut_frames"):
-        SplitConfig(gap_cut_frames=-1)
+        _cfg(gap_cut_frames=-1)
 
 
 def _two_tracks(gap_frames: int, other_y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -72,23 +79,34 @@ def _two_tracks(gap_frames: int, other_y: float) -> tuple[np.ndarray, np.ndarray
 
 
 def test_a_gap_next_to_a_teammate_is_cut_and_only_then() -> None:
-    cfg = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0)
+    cfg = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0)
     tid, fr, xy, lab = _two_tracks(8, 1.0)
     assert gap_cuts(tid, fr, xy, lab, cfg) == {1: [20]}
     assert gap_cuts(*_two_tracks(8, 6.0), cfg) == {}  # nobody near: no cut
     assert gap_cuts(*_two_tracks(3, 1.0), cfg) == {}  # short gap: no cut
-    assert gap_cuts(tid, fr, xy, lab, SplitConfig()) == {}  # off by default
+    assert gap_cuts(tid, fr, xy, lab, _cfg(gap_cut_frames=0)) == {}  # 0 disables
     new_ids, cuts = split_tracks(tid, fr, np.full(len(tid), "player"), np.full(len(tid), "light"), None, xy, 30.0,
-                                 SplitConfig(gap_cut_frames=5, merge_link_frames=0))
+                                 _cfg(gap_cut_frames=5, merge_link_frames=0))
     assert (1, 28, "gap") in cuts
     assert len(np.unique(new_ids[tid == 1])) == 2 and len(np.unique(new_ids[tid == 2])) == 1
 
 
 def test_gap_cut_with_a_jump_condition_spares_a_track_that_comes_back_where_it_was_heading() -> None:
-    cfg = SplitConfig(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_min_jump_m=0.5)
+    cfg = _cfg(gap_cut_frames=5, gap_cut_near_m=2.0, gap_cut_min_jump_m=0.5)
     tid, fr, xy, lab = _two_tracks(8, 1.0)
     assert gap_cuts(tid, fr, xy, lab, cfg) == {}  # back on its constant-velocity line: no cut
     moved = xy.copy()
     after = (tid == 1) & (fr >= 28)
     moved[after, 1] += 0.9  # comes back 0.9 m off its line, beside the teammate
     assert gap_cuts(tid, fr, moved, lab, cfg) == {1: [20]}
+
+
+def test_the_default_gap_cut_is_the_round_13_choice() -> None:
+    d = SplitConfig()
+    assert (d.gap_cut_frames, d.gap_cut_near_m, d.gap_cut_min_jump_m, d.gap_cut_merge_cover,
+            d.gap_cut_merge_other_class) == (5, 2.0, 0.75, 0.5, True)
+    tid, fr, xy, lab = _two_tracks(8, 1.0)
+    assert gap_cuts(tid, fr, xy, lab, d) == {}  # back on its line: no cut
+    moved = xy.copy()
+    moved[(tid == 1) & (fr >= 28), 1] += 0.9  # back 0.9 m off its line, beside the teammate: cut
+    assert gap_cuts(tid, fr, moved, lab, d) == {1: [20]}
