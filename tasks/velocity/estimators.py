@@ -75,8 +75,9 @@ class VelocityConfig:
             velocity variance spread over the gap's steps: players drop out of the detections
             exactly where their velocity jumps (hits, pile-ups), so the smoother should not
             tie the velocity before a gap to the velocity after it.
-        end_model: Kalman only: None (off, the default) or the motion model (``ca`` or ``cv``)
-            of a second smoother whose velocity is blended into the rows near each segment's
+        end_model: Kalman only: ``auto`` (the default since 0.9.0: ``ca`` with ``end_q`` 100
+            and ``end_at`` ``clip`` for the Kalman method, off for the others), None (off, the
+            0.8.0 behaviour) or the motion model (``ca`` or ``cv``) of a second smoother whose velocity is blended into the rows near each segment's
             start and end (round 13, issue 6; docs/benchmarks/velocity.md "Round 13"). The
             constant-velocity smoother is a cubic smoothing spline with natural end conditions:
             its velocity is flat at a segment end, so a skater who speeds up or slows down there
@@ -116,10 +117,10 @@ class VelocityConfig:
     step_gain: float = 1.0
     gap_v_sd_mps: float | None = None
     gap_min_frames: int = 3
-    end_model: str | None = None
+    end_model: str | None = "auto"
     end_q: float | None = None
     end_frames: int = 20
-    end_at: str = "all"
+    end_at: str = "clip"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -170,8 +171,15 @@ class VelocityConfig:
             raise InvalidArgumentError("gap_min_frames", self.gap_min_frames, "≥ 1")
         if not 1 <= self.huber_iter <= 10:
             raise InvalidArgumentError("huber_iter", self.huber_iter, "1..10")
+        if self.end_model == "auto":
+            # the 0.9.0 default (docs/benchmarks/velocity.md "Round 13", lead): the Kalman
+            # smoother's velocity follows a trend at the recording's first and last frames
+            kalman = self.method == "kalman"
+            object.__setattr__(self, "end_model", "ca" if kalman else None)
+            if kalman and self.end_q is None:
+                object.__setattr__(self, "end_q", 100.0)
         if self.end_model is not None and self.end_model not in ("cv", "ca"):
-            raise InvalidArgumentError("end_model", self.end_model, "None, cv, ca")
+            raise InvalidArgumentError("end_model", self.end_model, "auto, None, cv, ca")
         if self.end_model is not None and self.method != "kalman":
             raise InvalidArgumentError("end_model with method", (self.end_model, self.method), "method kalman")
         if self.end_q is not None and not self.end_q > 0:

@@ -26,6 +26,9 @@ def _ramp_track(rng: np.random.Generator, n: int = 150, v0: float = 5.0, v1: flo
 
 
 def _cfg(**kw: object) -> VelocityConfig:
+    """The 0.8.0 smoother (no end smoother) unless the test asks for one; its ends at every
+    segment end unless ``end_at`` is given (the helper's round; 0.9.0's default is ``clip``)."""
+    kw = {"end_model": None, "end_at": "all", **kw}
     return VelocityConfig(calibrate_noise=False, q=0.6, **kw)  # type: ignore[arg-type]
 
 
@@ -40,9 +43,25 @@ def test_end_weights_ramp_down_from_both_ends_and_vanish_on_padding() -> None:
     assert np.allclose(end_weights([10], 10, 4)[0], [1, 0.75, 0.5, 0.25, 0, 0, 0.25, 0.5, 0.75, 1])
 
 
-def test_default_config_has_no_end_smoother() -> None:
+def test_the_default_end_smoother_is_the_round_13_choice_for_the_kalman_method_only() -> None:
     cfg = VelocityConfig()
-    assert cfg.end_model is None
+    assert (cfg.end_model, cfg.end_q, cfg.end_frames, cfg.end_at) == ("ca", 100.0, 20, "clip")
+    assert VelocityConfig(method="savgol").end_model is None  # other methods: no end smoother
+    assert VelocityConfig(end_q=30.0).end_q == 30.0
+    off = VelocityConfig(end_model=None)
+    assert off.end_model is None and off.end_q is None
+    # on a ramp through the input's first and last frames the default follows the trend there
+    xy, v = _ramp_track(np.random.default_rng(3), n=90, v0=6.0, v1=2.0)
+    f = np.arange(len(xy))
+    base = VelocityConfig(calibrate_noise=False, q=0.6)
+    a = estimate_track(f, xy, FPS, base, _cov(len(xy)))
+    b = estimate_track(f, xy, FPS, VelocityConfig(calibrate_noise=False, q=0.6, end_model=None), _cov(len(xy)))
+    ends = np.r_[0:5, len(xy) - 5:len(xy)]
+    assert np.abs(a.speed_mps[ends] - v[ends]).mean() < np.abs(b.speed_mps[ends] - v[ends]).mean()
+    assert np.array_equal(a.v_mps[30:60], b.v_mps[30:60])  # the interior is the 0.8.0 smoother's
+
+
+def test_no_end_smoother_when_it_is_off() -> None:
     rng = np.random.default_rng(0)
     xy, _ = _ramp_track(rng)
     a = estimate_track(np.arange(len(xy)), xy, FPS, _cfg(), _cov(len(xy)))
@@ -99,8 +118,8 @@ def test_end_smoother_through_the_dataframe_entry_point_and_segments_split_at_ga
     frames = np.arange(200)
     keep = (frames < 90) | (frames >= 130)  # a 40-frame gap: two segments, four ends
     df = pd.DataFrame({"frame": frames[keep], "track_id": 1, "x_m": xy[keep, 0], "y_m": xy[keep, 1]})
-    a = estimate_velocities(df, FPS)
-    b = estimate_velocities(df, FPS, end_model="ca", end_q=30.0, end_frames=15)
+    a = estimate_velocities(df, FPS, end_model=None)
+    b = estimate_velocities(df, FPS, end_model="ca", end_q=30.0, end_frames=15, end_at="all")
     assert sorted(b["segment"].unique().tolist()) == [0, 1]
     sa, sb = a["speed_mps"].to_numpy(), b["speed_mps"].to_numpy()
     for row in (0, 89, 90, 159):  # the four ends (row index: 90 + 70 rows)
