@@ -726,6 +726,11 @@ R13_VARIANTS: dict[str, dict[str, Any]] = {
     "r13 local extremes, no-fit frames (local_extremes)": {"extremes": R11_EXTREMES, "hash": None, "spot": {}, "local": {}},
     "r13 local extremes, all frames (candidate: + only_no_fit false)": {
         "extremes": R11_EXTREMES, "hash": None, "spot": {}, "local": {"only_no_fit": False}},
+    # lead, session 12: the two decode steps chosen separately on the fresh sets, and both together
+    "r12 all three (hash_feet + spot_centres + crease_apexes)": {
+        "extremes": R11_EXTREMES, "hash": {}, "spot": {}, "crease": {}},
+    "0.9.0 default (all three + local extremes, all frames)": {
+        "extremes": R11_EXTREMES, "hash": {}, "spot": {}, "crease": {}, "local": {"only_no_fit": False}},
 }
 
 
