@@ -6,23 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from test_impacts import FPS, _track  # the same fake image: 20 px per metre, 30 × 80 px boxes
 
 from tasks.impacts import UnmatchedEventError, find_impacts
 from tasks.impacts.events import carried_boxes, match_events
 from tasks.rink import NHL
 from tasks.velocity import estimate_velocities
-
-FPS = 30.0
-
-
-def _track(tid: int, team: str, xy: np.ndarray, frames: np.ndarray) -> pd.DataFrame:
-    # a fake image: 20 px per metre, boxes 30 × 80 px standing on the foot point
-    u, v = 640 + 20 * xy[:, 0], 500 - 20 * xy[:, 1]
-    return pd.DataFrame({
-        "frame": frames, "track_id": tid, "player_id": f"p{tid}", "team": team, "role": "player",
-        "x1": u - 15, "y1": v - 80, "x2": u + 15, "y2": v, "score": 0.9,
-        "foot_u_px": u, "foot_v_px": v, "x_m": xy[:, 0], "y_m": xy[:, 1],
-    })
 
 
 def _skater(tid: int, team: str, p0: tuple[float, float], v: tuple[float, float], frames: np.ndarray) -> pd.DataFrame:
