@@ -256,6 +256,29 @@ def upstream_events(clip: str, scripted: pd.DataFrame) -> pd.DataFrame:
     })
 
 
+#: issue 6 round 13b: a variant key (not an ImpactConfig field) gating the hand rules' candidates by a
+#: scorer's probability: {"scorer": PATH, "min_probability": P}; see :func:`_find_candidates`
+R13_GATE = "r13_gate"
+
+
+def _find_candidates(c: dict[str, Any], rink: RinkTemplate, kw: dict[str, Any]) -> tuple[pd.DataFrame, Any]:
+    """find_impacts' candidates of one clip; with ``kw[R13_GATE]`` (round 13b) the candidates of the
+    other options (the hand rules) are kept unless the scorer's probability of the nearest same-pair
+    candidate of its own (loose) generation within 4 frames is below ``min_probability``
+    (:func:`tasks.impacts.scorer.gate_by_probability`)."""
+    gate = kw.get(R13_GATE)
+    kw = {k: v for k, v in kw.items() if k != R13_GATE}
+    cand, pim = find_impacts(c["tracks"], c["vel"], FPS, rink, None, game_id=c["clip"], **kw)
+    if gate is None:
+        return cand, pim
+    from tasks.impacts import candidate_features
+    from tasks.impacts.scorer import gate_by_probability
+
+    loose, _ = find_impacts(c["tracks"], c["vel"], FPS, rink, None, game_id=c["clip"], H=kw.get("H"),
+                            scorer=str(gate["scorer"]), scorer_threshold=0.0)
+    return gate_by_probability(cand, candidate_features(loose), float(gate["min_probability"])), pim
+
+
 def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], tol: int = 6,
              closing: bool = True, cands: bool = True,
              transform: Callable[[pd.DataFrame], pd.DataFrame] | None = None) -> dict[str, Any]:
@@ -275,7 +298,7 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
             if closing and len(scripted):
                 ev = upstream_events(c["clip"], scripted)
                 imp, _ = find_impacts(c["tracks"], c["vel"], FPS, rink, ev, game_id=c["clip"], candidates=False,
-                                      on_unmatched="drop", **kw2)
+                                      on_unmatched="drop", **{k: v for k, v in kw2.items() if k != R13_GATE})
                 j = imp.merge(scripted.assign(upstream_event_id=ev["event_id"].to_numpy()),
                               on="upstream_event_id", suffixes=("", "_true"))
                 for r in j.itertuples():
@@ -283,7 +306,7 @@ def evaluate(clips: list[dict[str, Any]], variants: dict[str, dict[str, Any]], t
                                  "b": r.object_b, "true": r.closing_velocity_mps_true, "est": r.closing_velocity_mps,
                                  "ci95": r.closing_velocity_ci95_mps})
             if cands:
-                cand, _ = find_impacts(c["tracks"], c["vel"], FPS, rink, None, game_id=c["clip"], **kw2)
+                cand, _ = _find_candidates(c, rink, kw2)
                 m = match_candidates(cand, timp, tol)
                 tp += sum(m["c_hit"])
                 nc += len(cand)
@@ -374,9 +397,11 @@ def pool_results(per_set: dict[str, dict[str, Any]]) -> dict[str, Any]:
         if cs:
             bb = {b: [sum(c["in_view_by_band"][b]["n"] for c in cs), sum(c["in_view_by_band"][b]["found"] for c in cs)]
                   for b in BANDS} if all("in_view_by_band" in c for c in cs) else None
-            out["candidates"] = _candidate_stats(*(sum(c[k] for c in cs) for k in (
-                "found", "n_scripted", "found_observable", "n_observable", "found_in_view", "n_in_view", "tp",
-                "n_cand")), bb)
+            tot = {k: sum(c[k] for c in cs) for k in (
+                "found", "n_scripted", "found_observable", "n_observable", "found_in_view", "n_in_view", "tp", "n_cand")}
+            out["candidates"] = _candidate_stats(
+                tot["found"], tot["n_scripted"], tot["found_observable"], tot["n_observable"], tot["found_in_view"],
+                tot["n_in_view"], tot["tp"], tot["n_cand"], by_band=bb)
         out["closing_rows"] = cr
         crows = [o["cand_rows"] for o in outs if len(o["cand_rows"])]
         out["cand_rows"] = pd.concat(crows, ignore_index=True) if crows else pd.DataFrame()
@@ -949,6 +974,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "r12: scorer + closing": {"H": "H", "scorer": str(R9_SCORER), **R12_CLOSING},
     "r12: scorer + posterior": {"H": "H", "scorer": str(R9_SCORER), "closing_geometry": "posterior",
                                 "candidate_closing": False},
+    # round 13b (session 12): the operating point with the 0.9.0 tracker — the shipped scorer at another
+    # threshold, and the hand rules gated by the shipped scorer's probability (R13_GATE, benchmark only)
+    "r13: scorer at 0.34": {"H": "H", "scorer": str(R9_SCORER), "scorer_threshold": 0.34},
+    "r13: rules gated by scorer 0.10": {"H": "H", R13_GATE: {"scorer": str(R9_SCORER), "min_probability": 0.10}},
+    "r13: rules gated by scorer 0.06": {"H": "H", R13_GATE: {"scorer": str(R9_SCORER), "min_probability": 0.06}},
 }
 
 

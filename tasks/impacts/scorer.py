@@ -270,3 +270,49 @@ def load_scorer(path: str | Path) -> ImpactScorer:
         raise ScorerError(f"impact scorer {p}: incomplete payload ({exc})") from exc
     _CACHE[key] = sc
     return sc
+
+
+def _pair_key(a: Any, b: Any) -> tuple[int, int]:
+    """Unordered track pair; a boards candidate (no ``b``) is (a, -1)."""
+    ai = int(a)
+    if b is None or not math.isfinite(_num(b)):
+        return (ai, -1)
+    bi = int(b)
+    return (min(ai, bi), max(ai, bi))
+
+
+def gate_by_probability(cand: Any, loose: Any, min_probability: float, window_frames: int = 4) -> Any:
+    """Issue 6 round 13b: the hand rules' candidates gated by a scorer's probability.
+
+    ``cand``: an impacts table (e.g. :func:`tasks.impacts.find_impacts` with the hand rules);
+    ``loose``: candidate rows with a ``probability`` (e.g. :func:`tasks.impacts.candidate_features`
+    of a scorer run, before its threshold). A row of ``cand`` with ``source == "candidate"`` is
+    dropped when the most probable ``loose`` row of the same track pair (boards: same track)
+    within ``window_frames`` frames has probability < ``min_probability``; rows with no such
+    ``loose`` row, and upstream-event rows, are kept. Returns the kept rows (``attrs`` kept, and
+    ``attrs["probability_gated"]``: the dropped rows' ``impact_id`` and probability)."""
+    import pandas as pd  # local: this module is otherwise pandas-free
+
+    if not (math.isfinite(min_probability) and 0.0 <= min_probability <= 1.0):
+        raise ScorerError(f"gate_by_probability: min_probability {min_probability!r} not in [0, 1]")
+    if window_frames < 0:
+        raise ScorerError(f"gate_by_probability: window_frames {window_frames!r} < 0")
+    by_pair: dict[tuple[int, int], list[tuple[int, float]]] = {}
+    for r in loose.itertuples(index=False):
+        p = _num(r.probability)
+        if math.isfinite(p):
+            by_pair.setdefault(_pair_key(r.track_a, r.track_b), []).append((int(r.frame), p))
+    keep: list[bool] = []
+    gated: list[dict[str, Any]] = []
+    for r in cand.itertuples(index=False):
+        if getattr(r, "source", "candidate") != "candidate":
+            keep.append(True)
+            continue
+        near = [p for f, p in by_pair.get(_pair_key(r.track_a, r.track_b), []) if abs(f - int(r.frame)) <= window_frames]
+        ok = not near or max(near) >= min_probability
+        keep.append(ok)
+        if not ok:
+            gated.append({"impact_id": r.impact_id, "probability": max(near)})
+    out = cand[pd.Series(keep, index=cand.index, dtype=bool)] if len(cand) else cand.copy()
+    out.attrs = {**cand.attrs, "probability_gated": gated}
+    return out
