@@ -235,14 +235,14 @@ def load_season_source(source: str | Path, season: str | None = None) -> list[Ga
             raise ManifestError(f"{src}: folder holds no videos (looked for {', '.join(VIDEO_SUFFIXES)})")
         folder_season = season or src.name
         games = [
-            game_from_record({"video": str(v)}, src, folder_season, f"{src}: {v.name}") for v in videos
+            game_from_record({"video": v.name}, src, folder_season, f"{src}: {v.name}") for v in videos
         ]
     elif src.suffix.lower() in (".yaml", ".yml"):
         games = _load_yaml(src, season)
     elif src.suffix.lower() == ".csv":
         games = _load_csv(src, season)
     elif src.suffix.lower() in VIDEO_SUFFIXES:
-        games = [game_from_record({"video": str(src)}, src.parent, season or "default", str(src))]
+        games = [game_from_record({"video": src.name}, src.parent, season or "default", str(src))]
     else:
         raise ManifestError(f"{src}: unsupported season source suffix {src.suffix!r}; use a folder, .yaml, .csv or a video")
     _check_unique(games, src)

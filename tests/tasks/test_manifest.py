@@ -106,3 +106,13 @@ def test_malformed_csv_rows_and_sources_are_rejected(tmp_path: Path) -> None:
 def test_a_single_video_is_a_one_game_season(tmp_path: Path) -> None:
     (game,) = load_season_source(_touch(tmp_path / "match_7.mp4"), season="s")
     assert (game.game_id, game.season) == ("match_7", "s")
+
+
+def test_a_relative_folder_or_video_resolves_to_the_files_themselves(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # `rinkflow ingest season` from the folder's parent: the path was once joined to the folder twice
+    _touch(tmp_path / "season" / "g1.mp4")
+    monkeypatch.chdir(tmp_path)
+    (game,) = load_season_source("season")
+    assert game.video.is_file() and game.video.resolve() == (tmp_path / "season" / "g1.mp4").resolve()
+    (one,) = load_season_source("season/g1.mp4")
+    assert one.video.is_file() and one.video.resolve() == game.video.resolve()
