@@ -383,9 +383,16 @@ def _kalman_batched(
             xs, Ps = _huber_passes(z, R, obs, xs, Ps, fps, cfg, q_scale, q0, vj)
         v_out, vc_out = xs[..., 2:4], Ps[..., 2:4, 2:4]
         if cfg.end_model is not None:
-            lengths = np.array([len(segs[si].observed) for si in batch])
-            sides = np.array([(segs[si].blend_start, segs[si].blend_end) for si in batch], dtype=bool)
-            v_out, vc_out = _end_blend(z, R, obs, lengths, v_out, vc_out, fps, cfg, vj, sides)
+            sides = np.array([(segs[si].blend_start, segs[si].blend_end) for si in batch], dtype=bool).reshape(-1, 2)
+            # only segments with a blended end run the end smoother (the others keep the main
+            # smoother's rows exactly; with end_at='clip' that is most of them)
+            need = np.flatnonzero(sides.any(axis=1))
+            if len(need):
+                lengths = np.array([len(segs[batch[j]].observed) for j in need])
+                v_out, vc_out = v_out.copy(), vc_out.copy()
+                v_out[need], vc_out[need] = _end_blend(
+                    z[need], R[need], obs[need], lengths, v_out[need], vc_out[need], fps, cfg,
+                    vj[need] if vj is not None else None, sides[need])
         for j, si in enumerate(batch):
             G = len(segs[si].observed)
             out[si] = (xs[j, :G, :2], v_out[j, :G], vc_out[j, :G])
