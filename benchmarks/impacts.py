@@ -425,6 +425,11 @@ R11_SCORER = ROOT / "data" / "bench" / "impacts_r11" / "impact_scorer_v2.json"
 #: the candidates (and the scorer's inputs) stay exactly as without them
 R12_CLOSING: dict[str, Any] = {"pre_inlier_m": 0.5, "closing_geometry": "posterior", "candidate_closing": False}
 
+#: issue 6 round 14: the impulse direction weighted more (noise 2 m/s instead of 4) and its post-contact
+#: line started at the contact frame (gap 0 instead of 2), kept to the upstream events (candidates unchanged)
+R14_CLOSING: dict[str, Any] = {"closing_impulse_noise_mps": 2.0, "closing_impulse_gap_frames": 0,
+                               "candidate_closing": False}
+
 #: issue 6 round 8: the pool of every seed looked at before (label, seeds, rendered clips, chain cache)
 POOL_SETS = ("9101-9116@data/bench/impacts/video@data/bench/velocity/chain_r6;"
              "9301-9306@data/bench/impacts/video@data/bench/velocity/chain_r6;"
@@ -979,6 +984,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "r13: scorer at 0.34": {"H": "H", "scorer": str(R9_SCORER), "scorer_threshold": 0.34},
     "r13: rules gated by scorer 0.10": {"H": "H", R13_GATE: {"scorer": str(R9_SCORER), "min_probability": 0.10}},
     "r13: rules gated by scorer 0.06": {"H": "H", R13_GATE: {"scorer": str(R9_SCORER), "min_probability": 0.06}},
+    # round 14 (session 13): closing velocity — the impulse direction's weight and post window (R14_CLOSING)
+    "r14: impulse closing": {"H": "H", **R14_CLOSING},
+    "r14: scorer + impulse closing": {"H": "H", "scorer": str(R9_SCORER), **R14_CLOSING},
+    "r14: impulse noise 2": {"H": "H", "closing_impulse_noise_mps": 2.0, "candidate_closing": False},
+    "r14: impulse gap 0": {"H": "H", "closing_impulse_gap_frames": 0, "candidate_closing": False},
+    "r14: impulse gap 0 + noise 3": {"H": "H", "closing_impulse_noise_mps": 3.0, "closing_impulse_gap_frames": 0,
+                                     "candidate_closing": False},
+    "r14: impulse gap 1 + noise 2": {"H": "H", "closing_impulse_noise_mps": 2.0, "closing_impulse_gap_frames": 1,
+                                     "candidate_closing": False},
+    "r14: impulse closing, candidates too": {"H": "H", **R14_CLOSING, "candidate_closing": True},
 }
 
 

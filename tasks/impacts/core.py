@@ -252,9 +252,20 @@ class ImpactConfig:
     uncertainty, truncated to a touch; see :func:`_closing_by_impact_parameter`);
     ``closing_prior_sd`` (None: flat): with ``posterior``, a N(0, (this · r)²) prior on the
     impact parameter (most hits are near head-on). ``candidate_closing`` (True, default):
-    ``pre_inlier_m``, ``closing_geometry`` and ``closing_prior_sd`` apply to the built-in
-    candidates too; False keeps them to upstream events, so the candidates — their gates, the
-    scorer's features, the rows found — are exactly those without these options.
+    ``pre_inlier_m``, ``closing_geometry``, ``closing_prior_sd``, ``closing_impulse_noise_mps``
+    and ``closing_impulse_gap_frames`` apply to the built-in candidates too; False keeps them to
+    upstream events, so the candidates — their gates, the scorer's features, the rows found — are
+    exactly those without these options.
+    ``closing_impulse_noise_mps`` (None, default: ``impulse_noise_mps``): the impulse noise of the
+    closing fusion only (``closing_method='impulse'``: the weight of the impulse direction is
+    ``|Δ|² / (|Δ|² + this²)``); ``impulse_noise_mps`` keeps its other uses.
+    ``closing_impulse_gap_frames`` (None, default: 2): the post-contact line of that fusion's
+    impulse Δ starts this many frames after the contact frame (0: at it); the impulse-ratio gate
+    and the scorer's features keep their 2. Issue 6 round 14 (docs/benchmarks/impacts.md): on
+    the six pixel tuning sets the impulse direction is the better-measured line of centres
+    (angle error against the oracle's, median 4.6° against the impact parameter's 8.5°), and a
+    post window starting at the contact measures it better still (3.7°: less of the players'
+    acceleration after the hit enters the post line).
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -323,8 +334,15 @@ class ImpactConfig:
     closing_geometry: str = "point"
     closing_prior_sd: float | None = None
     candidate_closing: bool = True
+    closing_impulse_noise_mps: float | None = None
+    closing_impulse_gap_frames: int | None = None
 
     def __post_init__(self) -> None:
+        if self.closing_impulse_gap_frames is not None and (
+                isinstance(self.closing_impulse_gap_frames, bool) or not isinstance(self.closing_impulse_gap_frames, int)
+                or self.closing_impulse_gap_frames < 0):
+            raise VelocityArgumentError("closing_impulse_gap_frames", self.closing_impulse_gap_frames,
+                                        "None or an integer ≥ 0")
         if self.closing_geometry not in ("point", "posterior"):
             raise VelocityArgumentError("closing_geometry", self.closing_geometry, "point, posterior")
         if self.scorer_dedupe not in ("frame", "confidence"):
@@ -336,7 +354,8 @@ class ImpactConfig:
                 or self.merge_reach_frames < 0:
             raise VelocityArgumentError("merge_reach_frames", self.merge_reach_frames, "an integer ≥ 0")
         for name in ("boards_trim_sigma", "pairs_trim_sigma", "jump_m", "spike_m", "pre_inlier_m", "max_brake_ratio",
-                     "impulse_max_ratio", "fit_occlusion_iou", "closing_radius_m", "closing_prior_sd"):
+                     "impulse_max_ratio", "fit_occlusion_iou", "closing_radius_m", "closing_prior_sd",
+                     "closing_impulse_noise_mps"):
             val = getattr(self, name)
             if val is not None and not (math.isfinite(val) and val > 0):
                 raise VelocityArgumentError(name, val, "None or a finite number > 0")
@@ -1518,7 +1537,8 @@ def find_impacts(
     interp_by = {tid: interp_all[idx] for tid, idx in groups}
     # round 12: the closing options may be kept to the upstream events (candidates unchanged)
     cand_cfg = cfg if cfg.candidate_closing else replace(cfg, pre_inlier_m=None, closing_geometry="point",
-                                                          closing_prior_sd=None)
+                                                          closing_prior_sd=None, closing_impulse_noise_mps=None,
+                                                          closing_impulse_gap_frames=None)
     for s in specs:
         cc = cfg if s["source"] == "upstream" else cand_cfg
         f = s["frame"]
@@ -1579,12 +1599,15 @@ def find_impacts(
                     cfg.impact_parameter_stat, cc.closing_geometry, cc.closing_prior_sd,
                 )
                 if cfg.closing_method == "impulse":
-                    delta = relative_velocity_change(ta[:2], tb[:2], f_end, f, fps, W, cfg.post_window_frames)
+                    gap = 2 if cc.closing_impulse_gap_frames is None else cc.closing_impulse_gap_frames
+                    delta = relative_velocity_change(ta[:2], tb[:2], f_end, f, fps, W, cfg.post_window_frames, gap)
                     implausible = (cfg.impulse_max_ratio is not None and closing > 1e-9
                                    and float(np.hypot(*delta)) > cfg.impulse_max_ratio * rel) if delta is not None else True
                     if delta is not None and not implausible:
                         closing_ip = closing
-                        closing = _fuse_impulse_direction(dv, closing, delta, cfg.impulse_noise_mps)
+                        closing = _fuse_impulse_direction(
+                            dv, closing, delta, cfg.impulse_noise_mps if cc.closing_impulse_noise_mps is None
+                            else cc.closing_impulse_noise_mps)
                         if cfg.spread_ci:
                             var_c += (closing - closing_ip) ** 2
             else:
