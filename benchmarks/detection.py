@@ -692,6 +692,11 @@ def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[di
         from tasks.detection.local_extremes import LocalExtremeConfig, refine_local_extremes
 
         lcfg = LocalExtremeConfig(**variant["local"])
+    rcfg = None
+    if variant.get("refit") is not None:  # Round 14 (R14_VARIANTS): extremes on a per-circle refit, last
+        from tasks.detection.circle_refit import CircleRefitConfig, refine_refit_extremes
+
+        rcfg = CircleRefitConfig(**variant["refit"])
     out: dict[tuple[int, int], Any] = {}
     cpu, n = 0.0, 0
     for c in clips:
@@ -711,6 +716,8 @@ def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[di
                 lm = refine_spots(img, lm, H, c["rink"], scfg)
             if lcfg is not None:
                 lm = refine_local_extremes(img, lm, H, c["rink"], lcfg)
+            if rcfg is not None and H is not None:
+                lm = refine_refit_extremes(img, lm, H, c["rink"], rcfg)
             cpu += time.process_time() - t
             n += 1
             out[(c["seed"], k)] = lm
@@ -731,6 +738,19 @@ R13_VARIANTS: dict[str, dict[str, Any]] = {
         "extremes": R11_EXTREMES, "hash": {}, "spot": {}, "crease": {}},
     "0.9.0 default (all three + local extremes, all frames)": {
         "extremes": R11_EXTREMES, "hash": {}, "spot": {}, "crease": {}, "local": {"only_no_fit": False}},
+}
+
+
+#: Round 14 candidates: the 0.9.0 default (first), and the same plus the circle extremes measured
+#: on a refit of the frame's camera to the large circles' measured arcs, hash-foot peaks and spot
+#: centres (:func:`tasks.detection.circle_refit.refine_refit_extremes`, last, frames with a fit);
+#: "refit": CircleRefitConfig overrides (its defaults are the candidate). Collect with every paint step off,
+#: ``--context-decode circle_extremes=false hash_feet=false crease_apexes=false spot_centres=false local_extremes=false``,
+#: so that both rows apply them post hoc in the detector's order.
+R09_DEFAULT: dict[str, Any] = {"extremes": R11_EXTREMES, "hash": {}, "spot": {}, "crease": {}, "local": {"only_no_fit": False}}
+R14_VARIANTS: dict[str, dict[str, Any]] = {
+    "0.9.0 default": R09_DEFAULT,
+    "r14 circle refit (candidate: + circle_refit)": {**R09_DEFAULT, "refit": {}},
 }
 
 
@@ -889,12 +909,15 @@ def context_main(args: Any) -> None:
                              "register": 1000 * sum(c["cpu_register_s"] for c in every) / nfr},
         "variants": {},
     }
-    if args.context_variants in ("extremes", "r12", "r13"):
+    if args.context_variants in ("extremes", "r12", "r13", "r14"):
         if args.context_variants == "r12":
             rep = context_r12_report(every, R12_VARIANTS)
             print_r12_report(rep)
         elif args.context_variants == "r13":
             rep = context_r12_report(every, R13_VARIANTS)
+            print_r13_report(rep)
+        elif args.context_variants == "r14":
+            rep = context_r12_report(every, R14_VARIANTS)
             print_r13_report(rep)
         else:
             rep = context_extremes_report(every, EXTREME_VARIANTS)
@@ -970,11 +993,13 @@ def main() -> None:
                     help="only run (and cache) the context clips; score nothing (held-out sets before their one look)")
     ap.add_argument("--context-images", action="store_true",
                     help="keep the sampled frames (PNG) in the context cache (Round 10: circle extremes scored post hoc)")
-    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes", "r12", "r13"), default="base",
+    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes", "r12", "r13", "r14"), default="base",
                     help="detector / after-localisation step pairs scored (--context); extremes (Round 10): the default "
                          "detector (check) vs its circle extremes measured on the arc (needs --context-images caches); r12 (Round 12): "
                          "the 0.7.0 extremes plus hash feet / crease apexes / spot centres measured on the paint; r13 (Round 13): the "
-                         "0.8.0 default vs the same plus the camera-free circle extremes (local_extremes)")
+                         "0.8.0 default vs the same plus the camera-free circle extremes (local_extremes); r14 (Round 14): "
+                         "the 0.9.0 default vs the same plus the extremes on a refit of the camera to the circles' arcs "
+                         "(circle_refit)")
     ap.add_argument("--context-decode", nargs="+", default=None, metavar="KEY=VALUE",
                     help="Round 11: collect the context runs with these fields of the refiner's decoding on top of the "
                          "manifest's (JSON values), e.g. temporal_camera=true; the cache key records them. Score the "

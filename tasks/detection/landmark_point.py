@@ -147,6 +147,13 @@ class LandmarkPointDecodeConfig:
             (:func:`tasks.detection.local_extremes.refine_local_extremes`). False: off.
         local_extremes_options: overrides of
             :class:`~tasks.detection.local_extremes.LocalExtremeConfig`.
+        circle_refit: when True (Round 14), last, in frames where the check has a fit whose
+            arcs disagree with the paint, the fit is refitted to the large faceoff circles'
+            measured arcs, the refiner's peaks at their hash feet and the measured spot centres
+            (all circles together), and the circles' extremes are measured on the arc with the
+            refitted camera (:func:`tasks.detection.circle_refit.refine_refit_extremes`; the
+            module defaults are the Round-14 candidate). False: off.
+        circle_refit_options: overrides of :class:`~tasks.detection.circle_refit.CircleRefitConfig`.
         geometry_cold_min_margin: when set (Round 11), the check's cold start (no prior) accepts
             the best identity hypothesis when it explains at least this many more landmarks than
             the runner-up (the identity search's ``min_margin``, 1.0 by default; 0: also mirror-
@@ -188,6 +195,8 @@ class LandmarkPointDecodeConfig:
     crease_apex_options: tuple[tuple[str, Any], ...] = ()
     local_extremes: bool = False
     local_extremes_options: tuple[tuple[str, Any], ...] = ()
+    circle_refit: bool = False
+    circle_refit_options: tuple[tuple[str, Any], ...] = ()
 
     def group_thresholds(self) -> FloatArray:
         """(G,) the detection threshold of each landmark group (``threshold`` unless overridden)."""
@@ -223,7 +232,8 @@ class LandmarkPointDecodeConfig:
         for field_name, cls_path in (("hash_feet_options", "tasks.detection.hash_feet:HashFootConfig"),
                                      ("spot_centre_options", "tasks.detection.spot_centre:SpotCentreConfig"),
                                      ("crease_apex_options", "tasks.detection.crease_apex:CreaseApexConfig"),
-                                     ("local_extremes_options", "tasks.detection.local_extremes:LocalExtremeConfig")):
+                                     ("local_extremes_options", "tasks.detection.local_extremes:LocalExtremeConfig"),
+                                     ("circle_refit_options", "tasks.detection.circle_refit:CircleRefitConfig")):
             o = getattr(self, field_name)
             oitems = o.items() if isinstance(o, dict) else o
             o_norm = tuple(sorted((str(k), v) for k, v in oitems))
@@ -976,6 +986,11 @@ class LandmarkPointRefiner:
 
                 merged = le.refine_local_extremes(f, merged, fit_H,
                                                   config=le.LocalExtremeConfig(**dict(cfg.local_extremes_options)))
+            if cfg.circle_refit and fit_H is not None:
+                from tasks.detection import circle_refit as cr
+
+                merged = cr.refine_refit_extremes(f, merged, fit_H,
+                                                  config=cr.CircleRefitConfig(**dict(cfg.circle_refit_options)))
             weak = LandmarkDetections.empty() if cfg.weak_threshold is None else \
                 allweak[np.flatnonzero(allweak.score >= cfg.weak_threshold)]
             records.append(RefinerRecord(inp.first, unchecked, weak, fit_H, carried, age))
