@@ -994,6 +994,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "r14: impulse gap 1 + noise 2": {"H": "H", "closing_impulse_noise_mps": 2.0, "closing_impulse_gap_frames": 1,
                                      "candidate_closing": False},
     "r14: impulse closing, candidates too": {"H": "H", **R14_CLOSING, "candidate_closing": True},
+    # issue 6 round 14d: a boards candidate's carry-forward to the boards capped (ImpactConfig.boards_refine_frames)
+    **{f"r14d: boards refine {n}": {"H": "H", "boards_refine_frames": n} for n in (4, 6, 8)},
+    **{f"r14d: scorer + boards refine {n}": {"H": "H", "scorer": str(R9_SCORER), "boards_refine_frames": n}
+       for n in (6, 8, 10, 12)},
+    "r14d: scorer at 0.30": {"H": "H", "scorer": str(R9_SCORER), "scorer_threshold": 0.30},
+    **{f"r14d: scorer + boards refine {n} at {t:.2f}": {"H": "H", "scorer": str(R9_SCORER), "boards_refine_frames": n,
+                                                        "scorer_threshold": t} for n in (8, 10) for t in (0.30, 0.34)},
 }
 
 

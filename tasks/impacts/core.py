@@ -266,6 +266,13 @@ class ImpactConfig:
     (angle error against the oracle's, median 4.6° against the impact parameter's 8.5°), and a
     post window starting at the contact measures it better still (3.7°: less of the players'
     acceleration after the hit enters the post line).
+    ``boards_refine_frames`` (None, default: ``refine_max_frames``): a boards candidate's
+    carry-forward to the boards (its contact frame after the approach's last frame, and the
+    position its miss distance and features are read at) is at most this many frames; pair
+    candidates keep ``refine_max_frames``. Issue 6 round 14d (docs/benchmarks/impacts.md): the
+    fitted speed into the boards lags the truth (the box is cut by the boards as the player
+    reaches them), so a long carry-forward places boards contacts late (the scorer's loose
+    generation carries 20 frames).
     Defaults of the candidate thresholds were chosen on oracle game clips (tuning seeds
     9101–9116; docs/benchmarks/velocity.md, docs/benchmarks/impacts.md).
     """
@@ -336,8 +343,13 @@ class ImpactConfig:
     candidate_closing: bool = True
     closing_impulse_noise_mps: float | None = None
     closing_impulse_gap_frames: int | None = None
+    boards_refine_frames: int | None = None
 
     def __post_init__(self) -> None:
+        if self.boards_refine_frames is not None and (
+                isinstance(self.boards_refine_frames, bool) or not isinstance(self.boards_refine_frames, int)
+                or self.boards_refine_frames < 0):
+            raise VelocityArgumentError("boards_refine_frames", self.boards_refine_frames, "None or an integer ≥ 0")
         if self.closing_impulse_gap_frames is not None and (
                 isinstance(self.closing_impulse_gap_frames, bool) or not isinstance(self.closing_impulse_gap_frames, int)
                 or self.closing_impulse_gap_frames < 0):
@@ -1173,8 +1185,10 @@ def _closing_by_impact_parameter(
 
 def _time_to_contact(pre: dict[str, PreImpact], pair: bool, rink: RinkTemplate, cfg: ImpactConfig,
                      fps: float) -> float:
-    """Seconds (0 … refine_max_frames / fps) until the linear pre-contact motion touches."""
-    ts = np.arange(cfg.refine_max_frames + 1) / fps
+    """Seconds (0 … refine_max_frames / fps; boards: ``boards_refine_frames`` when set) until the
+    linear pre-contact motion touches."""
+    most = cfg.refine_max_frames if pair or cfg.boards_refine_frames is None else cfg.boards_refine_frames
+    ts = np.arange(most + 1) / fps
     if pair:
         d0 = pre["b"].xy_m - pre["a"].xy_m
         dv = pre["b"].v_mps - pre["a"].v_mps
