@@ -558,9 +558,18 @@ def refine_circle_extremes(
             near = np.where(is_cp, np.hypot(uv[:, 0] - q[0], uv[:, 1] - q[1]), np.inf)
             if not len(near) or float(near.min()) > radius:
                 add_uv.append(q)
+    return with_added_circle_points(uv, score, group, name, add_uv, config.add_score)
+
+
+def with_added_circle_points(uv: npt.ArrayLike, score: npt.ArrayLike, group: npt.ArrayLike, name: npt.ArrayLike,
+                             add_uv: list[npt.NDArray[np.float64]], add_score: float) -> LandmarkDetections:
+    """The frame's points (moved in place) plus ``add_uv`` as new unnamed ``circle_point``
+    detections at ``add_score``, sorted by score (stable): the common end of the paint steps
+    (circle extremes, hash-mark feet, camera-free extremes, the circle refit)."""
+    uv, score, group, name = np.asarray(uv), np.asarray(score), np.asarray(group), np.asarray(name)
     if add_uv:
         uv = np.concatenate([uv, np.asarray(add_uv)])
-        score = np.concatenate([score, np.full(len(add_uv), config.add_score, np.float32)])
+        score = np.concatenate([score, np.full(len(add_uv), add_score, np.float32)])
         group = np.concatenate([group, np.full(len(add_uv), "circle_point")])
         name = np.concatenate([name, np.full(len(add_uv), "")])
     order = np.argsort(-score, kind="stable")

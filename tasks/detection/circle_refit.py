@@ -59,6 +59,7 @@ from tasks.detection.circle_extremes import (
     measure_extreme,
     ridge_offsets,
     rink_to_image,
+    with_added_circle_points,
 )
 from tasks.detection.types import LandmarkDetections
 from tasks.errors import InvalidArgumentError
@@ -506,10 +507,4 @@ def refine_refit_extremes(
                 near_add = min((float(np.hypot(*(q - a))) for a in add_uv), default=np.inf)
                 if (not len(near) or float(near.min()) > radius) and near_add > radius:
                     add_uv.append(q)
-    if add_uv:
-        uv = np.concatenate([uv, np.asarray(add_uv)])
-        score = np.concatenate([score, np.full(len(add_uv), config.add_score, np.float32)])
-        group = np.concatenate([group, np.full(len(add_uv), "circle_point")])
-        name = np.concatenate([name, np.full(len(add_uv), "")])
-    order = np.argsort(-score, kind="stable")
-    return LandmarkDetections(uv[order].astype(np.float32), score[order], group[order], name[order])
+    return with_added_circle_points(uv, score, group, name, add_uv, config.add_score)

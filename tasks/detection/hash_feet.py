@@ -43,6 +43,7 @@ from tasks.detection.circle_extremes import (
     circle_radius_px,
     project_group,
     ridge_offsets,
+    with_added_circle_points,
 )
 from tasks.detection.types import LandmarkDetections
 from tasks.errors import InvalidArgumentError
@@ -400,10 +401,4 @@ def refine_hash_feet(
             near = np.where(is_cp, np.hypot(uv[:, 0] - q[0], uv[:, 1] - q[1]), np.inf)
             if not len(near) or float(near.min()) > radius:
                 add_uv.append(q)
-    if add_uv:
-        uv = np.concatenate([uv, np.asarray(add_uv)])
-        score = np.concatenate([score, np.full(len(add_uv), config.add_score, np.float32)])
-        group = np.concatenate([group, np.full(len(add_uv), "circle_point")])
-        name = np.concatenate([name, np.full(len(add_uv), "")])
-    order = np.argsort(-score, kind="stable")
-    return LandmarkDetections(uv[order].astype(np.float32), score[order], group[order], name[order])
+    return with_added_circle_points(uv, score, group, name, add_uv, config.add_score)
