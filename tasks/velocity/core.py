@@ -194,6 +194,9 @@ class _Segment:
     #: whether the end smoother (``VelocityConfig.end_model``) applies at the segment's start / end
     blend_start: bool = True
     blend_end: bool = True
+    #: (G,) extra velocity variance on the step into each grid frame (``estimate_tracks``'
+    #: ``v_jump_var``; the contact option), or None
+    vj: FloatArray | None = None
 
 
 def _interp_rows(grid: IntArray, at: IntArray, values: FloatArray) -> FloatArray:
@@ -208,6 +211,7 @@ def estimate_tracks(
     config: VelocityConfig | None = None,
     track_ids: Sequence[Any] | None = None,
     short: str = "raise",
+    v_jump_var: Sequence[npt.ArrayLike | None] | None = None,
 ) -> list[TrackVelocity]:
     """Estimate velocities for several tracks at once (Kalman segments run batched).
 
@@ -221,6 +225,11 @@ def estimate_tracks(
         track_ids: labels used in error messages.
         short: ``raise`` (:class:`TrackTooShortError`) or ``nan`` (leave NaN) when a segment
             is shorter than the estimator needs.
+        v_jump_var: None, or per track None / (T,) extra velocity variance (m²/s² per axis) on
+            the step *into* each input row's frame (Kalman only; added to the smoother's
+            ``v_jump_var``, see :func:`tasks.velocity.kalman.rts_smooth`): where the caller knows
+            the velocity may jump (a contact found by :mod:`tasks.velocity.contacts`). A segment's
+            first row's value is unused.
     """
     cfg = config or VelocityConfig()
     if not fps > 0:
@@ -228,6 +237,10 @@ def estimate_tracks(
     if short not in ("raise", "nan"):
         raise InvalidArgumentError("short", short, "raise, nan")
     ids = list(track_ids) if track_ids is not None else list(range(len(inputs)))
+    if v_jump_var is not None and len(v_jump_var) != len(inputs):
+        raise VelocityError(f"v_jump_var: {len(v_jump_var)} entries for {len(inputs)} tracks")
+    if v_jump_var is not None and cfg.method != "kalman" and any(j is not None for j in v_jump_var):
+        raise InvalidArgumentError("v_jump_var with method", cfg.method, "method kalman")
     need = cfg.min_frames(fps)
     # the input's frame span (end_at='clip': only segment ends on its first / last frame blend)
     spans = [np.asarray(f) for f, _, _ in inputs]
@@ -304,7 +317,17 @@ def estimate_tracks(
                 gcov = _interp_rows(grid, frames[rows_f], cov[rows_f])
             res["seg"][all_rows] = si
             at_edge = (f0 == span_lo, f1 == span_hi) if cfg.end_at == "clip" else (True, True)
-            segs.append(_Segment(k, all_rows, frames[all_rows] - f0, gxy, gcov, obs, *at_edge))
+            seg_vj: FloatArray | None = None
+            if v_jump_var is not None and v_jump_var[k] is not None:
+                jv = np.asarray(v_jump_var[k], dtype=float).reshape(-1)
+                if len(jv) != len(frames):
+                    raise VelocityError(f"track {tid}: v_jump_var has {len(jv)} rows for {len(frames)} frames")
+                if not (np.isfinite(jv).all() and (jv >= 0).all()):
+                    raise VelocityError(f"track {tid}: v_jump_var must be finite and ≥ 0")
+                seg_vj = np.zeros(len(grid))
+                seg_vj[frames[all_rows] - f0] = jv[all_rows]
+                seg_vj[0] = 0.0
+            segs.append(_Segment(k, all_rows, frames[all_rows] - f0, gxy, gcov, obs, *at_edge, vj=seg_vj))
         bad_nan = (~finite) & (res["seg"] < 0)
         if short == "raise" and bad_nan.any():
             bf = frames[bad_nan][:5].tolist()
@@ -372,6 +395,13 @@ def _kalman_batched(
         if cfg.gap_v_sd_mps is not None:
             gv = gap_jump_variance(obs, cfg.gap_v_sd_mps, cfg.gap_min_frames)
             vj = gv if vj is None else vj + gv
+        if any(segs[si].vj is not None for si in batch):
+            ev = np.zeros((B, T))
+            for j, si in enumerate(batch):
+                sv = segs[si].vj
+                if sv is not None:
+                    ev[j, : len(sv)] = sv
+            vj = ev if vj is None else vj + ev
         if cfg.process_dof is not None:
             if q_scale is not None:
                 raise InvalidArgumentError("process_dof with q_grid", (cfg.process_dof, cfg.q_grid), "one of them")
@@ -547,6 +577,7 @@ def estimate_velocities(
     sigma_rel_h: float = 0.03,
     sigma_interp_factor: float = 2.0,
     skip_interpolated: bool = False,
+    occlusion_sigma_gain: float | str | None = "auto",
     **params: Any,
 ) -> pd.DataFrame:
     """Velocities for every track of a tracks table (docs/CONTRACTS.md §4 → §5).
@@ -582,6 +613,12 @@ def estimate_velocities(
             ≈ 0.02 h px median-equivalent σ on the oracle's game clips, twice that on filled
             rows); other rows keep ``sigma_px``. ``sigma_floor_px`` None: 0.5 px for
             ``track``, :data:`CONTACT_DEFAULTS`' 2 px for ``box``.
+        occlusion_sigma_gain: ``auto`` (the default since 0.10.0: 2.0 with the Kalman method,
+            otherwise off), None (off; 0.9.0) or ``g``: with ``H`` and boxes, each
+            row's foot-point σ (px) is multiplied by ``1 + g · c``, ``c`` the largest fraction
+            of the box's lower half covered by another track's box in front of it on the same
+            frame (:func:`tasks.velocity.contacts.front_cover`; round 14, an occlusion proxy:
+            the contact point of a partly hidden player is the noisy one).
         skip_interpolated: treat rows the tracker filled in (``interpolated`` true) as missing
             frames (the smoother bridges them) rather than as measurements.
         image_wh: (width, height) px; with it, boxes cut by the left, right or bottom image
@@ -650,6 +687,18 @@ def estimate_velocities(
 
     inputs: list[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike | None]] = []
     ids: list[Any] = []
+    if occlusion_sigma_gain == "auto":
+        # the 0.10.0 default (docs/benchmarks/velocity.md "Round 14", lead)
+        occlusion_sigma_gain = 2.0 if cfg.method == "kalman" else None
+    if isinstance(occlusion_sigma_gain, str):
+        raise InvalidArgumentError("occlusion_sigma_gain", occlusion_sigma_gain, "auto, None or a number ≥ 0")
+    if occlusion_sigma_gain is not None and not occlusion_sigma_gain >= 0:
+        raise InvalidArgumentError("occlusion_sigma_gain", occlusion_sigma_gain, "None or ≥ 0")
+    cover_all: FloatArray | None = None
+    if occlusion_sigma_gain is not None and Hs is not None and all(c in df.columns for c in ("x1", "y1", "x2", "y2")):
+        from tasks.velocity.contacts import front_cover
+
+        cover_all = front_cover(frames_all, df["track_id"].to_numpy(), df[["x1", "y1", "x2", "y2"]].to_numpy(dtype=float))
     groups = list(df.groupby("track_id", sort=False).indices.items())
     for tid, idx in groups:
         g = df.iloc[idx]
@@ -691,6 +740,9 @@ def estimate_velocities(
                 sig = pixel_noise_px(fr, uv, floor_px=sigma_floor_px, default_px=sigma_px)
             elif pixel_noise == "box" and det_rows.any():
                 sig = _box_sigma_px(g, det_rows, sigma_px, sigma_floor_px, sigma_rel_h, sigma_interp_factor)
+            if cover_all is not None and occlusion_sigma_gain is not None:
+                factor = 1.0 + float(occlusion_sigma_gain) * cover_all[idx]
+                sig = np.broadcast_to(np.asarray(sig, dtype=float), (len(g), 2)) * factor[:, None]
             cov: npt.ArrayLike | None = position_covariance(J, sig, None if rmse is None else rmse[fr])
         else:
             xy = g[["x_m", "y_m"]].to_numpy(dtype=float)
@@ -703,7 +755,33 @@ def estimate_velocities(
             raise NonFinitePositionError(f"track {tid}: NaN/inf positions at frames {bad}")
         inputs.append((fr, xy, cov))
         ids.append(tid)
-    est = estimate_tracks(inputs, fps, cfg, ids, short="raise" if short_tracks == "raise" else "nan")
+    short_mode = "raise" if short_tracks == "raise" else "nan"
+    est = estimate_tracks(inputs, fps, cfg, ids, short=short_mode)
+    if cfg.contact_v_sd_mps is not None and len(ids):
+        # round 14: contacts found from the first pass's positions and velocities, then a
+        # second pass with a velocity-jump variance at each contact (tasks.velocity.contacts)
+        from tasks.velocity.contacts import contact_events, contact_jump_variance
+
+        team_of: dict[Any, str] = {}
+        if "team" in df.columns:
+            for tid, idx in groups:
+                tm = df["team"].iloc[idx].astype(str).mode()
+                team_of[tid] = str(tm.iloc[0]) if len(tm) else "none"
+        first = pd.DataFrame({
+            "frame": np.concatenate([tv.frames for tv in est]),
+            "track_id": np.concatenate([np.full(len(tv.frames), k) for k, tv in enumerate(est)]),
+            "x_m": np.concatenate([tv.xy_m[:, 0] for tv in est]),
+            "y_m": np.concatenate([tv.xy_m[:, 1] for tv in est]),
+            "vx_mps": np.concatenate([tv.v_mps[:, 0] for tv in est]),
+            "vy_mps": np.concatenate([tv.v_mps[:, 1] for tv in est]),
+        })
+        first["team"] = [team_of.get(ids[k], "none") for k in first["track_id"].to_numpy()]
+        events = contact_events(first, dist_m=cfg.contact_dist_m, closing_mps=cfg.contact_closing_mps,
+                                teams=cfg.contact_teams, boards_m=cfg.contact_boards_m)
+        if len(events):
+            jv = contact_jump_variance([tv.frames for tv in est], list(range(len(est))), events,
+                                       float(cfg.contact_v_sd_mps), cfg.contact_spread)
+            est = estimate_tracks(inputs, fps, cfg, ids, short=short_mode, v_jump_var=jv)
     parts = []
     win = cfg.window_for(fps)
     for tid, tv in zip(ids, est, strict=True):

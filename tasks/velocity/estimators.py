@@ -94,6 +94,21 @@ class VelocityConfig:
             span — where the recording, not the track, stops; with one track, its own span):
             at a track's own break (a tracker gap, a jump split, an image-border cut) the last
             boxes are often the bad ones, and the more flexible end smoother follows them.
+        contact_v_sd_mps: Kalman only, through :func:`tasks.velocity.estimate_velocities`:
+            ``auto`` (the default since 0.10.0: 2.0 for the Kalman smoother without
+            ``process_dof``, otherwise off), None (off; 0.9.0) or the velocity change (m/s, per
+            axis, 1 σ) the smoother
+            is allowed at each *contact* found from the tracks themselves (round 14, issue 6;
+            :mod:`tasks.velocity.contacts`): a first smoothing pass gives every track's
+            positions and velocities; where two tracks come within ``contact_dist_m`` of each
+            other while closing at ≥ ``contact_closing_mps`` (``contact_teams``: ``any`` pair or
+            only ``opposite`` teams), or, with ``contact_boards_m``, a track comes that close to
+            the boards while moving towards them, the steps into the frames ``± contact_spread``
+            around the contact's first frame get ``contact_v_sd_mps²`` of extra velocity
+            variance (shared evenly), and the tracks are smoothed again. A collision is then a
+            velocity step at the contact instead of a change blurred over a second. The
+            defaults (``contact_closing_mps`` 2.0, ``contact_teams`` ``opposite``) are the
+            round-14 candidate, adopted after two fresh sets (10501–10506, 10601–10606).
     """
 
     method: str = "kalman"
@@ -121,6 +136,12 @@ class VelocityConfig:
     end_q: float | None = None
     end_frames: int = 20
     end_at: str = "clip"
+    contact_v_sd_mps: float | str | None = "auto"
+    contact_dist_m: float = 1.0
+    contact_closing_mps: float = 2.0
+    contact_spread: int = 2
+    contact_teams: str = "opposite"
+    contact_boards_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -188,6 +209,30 @@ class VelocityConfig:
             raise InvalidArgumentError("end_frames", self.end_frames, "an integer ≥ 1")
         if self.end_at not in ("all", "clip"):
             raise InvalidArgumentError("end_at", self.end_at, "all, clip")
+        if self.contact_v_sd_mps == "auto":
+            # the 0.10.0 default (docs/benchmarks/velocity.md "Round 14", lead): contact-aware
+            # smoothing with the Kalman smoother (not the Student-t one), off for other methods
+            object.__setattr__(self, "contact_v_sd_mps",
+                               2.0 if self.method == "kalman" and self.process_dof is None else None)
+        if isinstance(self.contact_v_sd_mps, str):
+            raise InvalidArgumentError("contact_v_sd_mps", self.contact_v_sd_mps, "auto, None or a number > 0")
+        if self.contact_v_sd_mps is not None and not self.contact_v_sd_mps > 0:
+            raise InvalidArgumentError("contact_v_sd_mps", self.contact_v_sd_mps, "None or > 0")
+        if self.contact_v_sd_mps is not None and self.method != "kalman":
+            raise InvalidArgumentError("contact_v_sd_mps with method", self.method, "method kalman")
+        if self.contact_v_sd_mps is not None and self.process_dof is not None:
+            # the Student-t smoother takes no velocity-jump variances
+            raise InvalidArgumentError("contact_v_sd_mps with process_dof", (self.contact_v_sd_mps, self.process_dof),
+                                       "one of them")
+        if not self.contact_dist_m > 0 or not self.contact_closing_mps >= 0:
+            raise InvalidArgumentError("contact_dist_m / contact_closing_mps",
+                                       (self.contact_dist_m, self.contact_closing_mps), "> 0 / ≥ 0")
+        if not (isinstance(self.contact_spread, int | np.integer) and self.contact_spread >= 0):
+            raise InvalidArgumentError("contact_spread", self.contact_spread, "an integer ≥ 0")
+        if self.contact_teams not in ("any", "opposite"):
+            raise InvalidArgumentError("contact_teams", self.contact_teams, "any, opposite")
+        if self.contact_boards_m is not None and not self.contact_boards_m > 0:
+            raise InvalidArgumentError("contact_boards_m", self.contact_boards_m, "None or > 0")
 
     @property
     def end_q_value(self) -> float:
