@@ -451,20 +451,36 @@ def refine_refit_extremes(
         hcfg = HashFootConfig()
         for f in hash_feet(rink):
             feet_by_centre.setdefault(f.centre_xy, []).append(f)
+    def _match(allp: FloatArray, k: int) -> tuple[float, int, bool] | None:
+        # point k of a circle's refitted projections: None when outside the frame, else the match
+        # radius (≤ half the distance to the circle's next projection) and the nearest unmoved
+        # circle_point detection within it
+        p = allp[k]
+        if not (np.isfinite(p).all() and m <= p[0] < Ww - m and m <= p[1] < Hh - m):
+            return None
+        d_other = float(np.hypot(*(np.delete(allp, k, axis=0) - p).T).min())
+        radius = min(config.match_px * px, 0.5 * d_other)
+        d = np.where(is_cp & ~moved, np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1]), np.inf)
+        j = int(np.argmin(d)) if len(d) else -1
+        return radius, j, bool(j >= 0 and d[j] <= radius)
+
+    def _add_if_free(q: FloatArray, radius: float) -> None:
+        # a measured point no detection or earlier addition lies within radius of becomes a new point
+        near = np.where(is_cp, np.hypot(uv[:, 0] - q[0], uv[:, 1] - q[1]), np.inf)
+        near_add = min((float(np.hypot(*(q - a))) for a in add_uv), default=np.inf)
+        if (not len(near) or float(near.min()) > radius) and near_add > radius:
+            add_uv.append(q)
+
     for ext, G2 in fits:
         e0 = ext[0]
         th = np.array([*(e.angle_rad for e in ext), *e0.feet_rad])
         allp, _ = _apply(G2, np.column_stack([e0.centre_xy[0] + e0.radius_m * np.cos(th),
                                               e0.centre_xy[1] + e0.radius_m * np.sin(th)]))
         for k, e in enumerate(ext):
-            p = allp[k]
-            if not (np.isfinite(p).all() and m <= p[0] < Ww - m and m <= p[1] < Hh - m):
+            found = _match(allp, k)
+            if found is None:
                 continue
-            d_other = float(np.hypot(*(np.delete(allp, k, axis=0) - p).T).min())
-            radius = min(config.match_px * px, 0.5 * d_other)
-            d = np.where(is_cp & ~moved, np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1]), np.inf)
-            j = int(np.argmin(d)) if len(d) else -1
-            has = j >= 0 and d[j] <= radius
+            radius, j, has = found
             if not has and not config.add:
                 continue
             q = measure_extreme(image_bgr, G2, e, ecfg)
@@ -475,22 +491,15 @@ def refine_refit_extremes(
                     uv[j] = q
                     moved[j] = True
             else:
-                near = np.where(is_cp, np.hypot(uv[:, 0] - q[0], uv[:, 1] - q[1]), np.inf)
-                near_add = min((float(np.hypot(*(q - a))) for a in add_uv), default=np.inf)
-                if (not len(near) or float(near.min()) > radius) and near_add > radius:
-                    add_uv.append(q)
+                _add_if_free(q, radius)
         for f in feet_by_centre.get(e0.centre_xy, []):
             from tasks.detection.hash_feet import measure_foot
 
             k = len(ext) + list(e0.feet_rad).index(min(e0.feet_rad, key=lambda a: abs(math.remainder(a - f.angle_rad, 2 * math.pi))))
-            p = allp[k]
-            if not (np.isfinite(p).all() and m <= p[0] < Ww - m and m <= p[1] < Hh - m):
+            found = _match(allp, k)
+            if found is None:
                 continue
-            d_other = float(np.hypot(*(np.delete(allp, k, axis=0) - p).T).min())
-            radius = min(config.match_px * px, 0.5 * d_other)
-            d = np.where(is_cp & ~moved, np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1]), np.inf)
-            j = int(np.argmin(d)) if len(d) else -1
-            has = j >= 0 and d[j] <= radius
+            radius, j, has = found
             big = circle_radius_px(G2, e0) >= 160.0 * px
             if has and not big:
                 moved[j] = True
@@ -503,8 +512,5 @@ def refine_refit_extremes(
                     uv[j] = q
                 moved[j] = True
             elif config.add:
-                near = np.where(is_cp, np.hypot(uv[:, 0] - q[0], uv[:, 1] - q[1]), np.inf)
-                near_add = min((float(np.hypot(*(q - a))) for a in add_uv), default=np.inf)
-                if (not len(near) or float(near.min()) > radius) and near_add > radius:
-                    add_uv.append(q)
+                _add_if_free(q, radius)
     return with_added_circle_points(uv, score, group, name, add_uv, config.add_score)
