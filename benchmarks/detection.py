@@ -697,11 +697,23 @@ def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[di
         from tasks.detection.circle_refit import CircleRefitConfig, refine_refit_extremes
 
         rcfg = CircleRefitConfig(**variant["refit"])
+    gcfg = None
+    if variant.get("guide") is not None:  # Round 15 (R15_VARIANTS): no-fit frames guided by the chunk's nearest fit, last
+        from tasks.detection.chunk_guide import ChunkGuideConfig, chunk_guides, refine_with_guide
+
+        gcfg = ChunkGuideConfig(**variant["guide"])
+        gdecode = r15_decode(variant)
     out: dict[tuple[int, int], Any] = {}
     cpu, n = 0.0, 0
     for c in clips:
         if not c.get("images"):
             raise SystemExit(f"context clip {c['seed']} has no images: collect with --context-images")
+        guides = None
+        if gcfg is not None:
+            t = time.process_time()
+            # the mosaic option's points: the detector's output of every frame (the cache's check points)
+            guides = chunk_guides(c["check"], c["fit_H"], c["inter"], tuple(c["image_wh"]), c["rink"], gcfg)
+            cpu += (time.process_time() - t) * len(c["sample"]) / max(len(c["fit_H"]), 1)  # its share at the sampled frames
         for k in c["sample"]:
             lm, H = c["check"][k], c["fit_H"][k]
             img = np.asarray(cv2.imdecode(np.frombuffer(c["images"][k], np.uint8), cv2.IMREAD_COLOR), np.uint8)
@@ -718,6 +730,8 @@ def r12_points(clips: list[dict[str, Any]], variant: dict[str, Any]) -> tuple[di
                 lm = refine_local_extremes(img, lm, H, c["rink"], lcfg)
             if rcfg is not None and H is not None:
                 lm = refine_refit_extremes(img, lm, H, c["rink"], rcfg)
+            if gcfg is not None and guides is not None and H is None and guides[k][0] is not None:
+                lm = refine_with_guide(img, lm, c["weak"][k], guides[k][0], c["rink"], gdecode, gcfg)
             cpu += time.process_time() - t
             n += 1
             out[(c["seed"], k)] = lm
@@ -751,6 +765,37 @@ R09_DEFAULT: dict[str, Any] = {"extremes": R11_EXTREMES, "hash": {}, "spot": {},
 R14_VARIANTS: dict[str, dict[str, Any]] = {
     "0.9.0 default": R09_DEFAULT,
     "r14 circle refit (candidate: + circle_refit)": {**R09_DEFAULT, "refit": {}},
+}
+
+
+def r15_decode(variant: dict[str, Any]) -> Any:
+    """The refiner decoding whose paint steps a Round-15 variant applies (its "extremes", "hash",
+    "crease", "spot", "local" and "refit" keys), for :func:`tasks.detection.chunk_guide.refine_with_guide`."""
+    from tasks.detection.landmark_point import LandmarkPointDecodeConfig
+
+    def opts(key: str) -> tuple[tuple[str, Any], ...]:
+        return tuple(sorted((variant.get(key) or {}).items()))
+
+    return LandmarkPointDecodeConfig(
+        circle_extremes=True, circle_extremes_options=opts("extremes"),
+        hash_feet=variant.get("hash") is not None, hash_feet_options=opts("hash"),
+        crease_apexes=variant.get("crease") is not None, crease_apex_options=opts("crease"),
+        spot_centres=variant.get("spot") is not None, spot_centre_options=opts("spot"),
+        local_extremes=variant.get("local") is not None, local_extremes_options=opts("local"),
+        circle_refit=variant.get("refit") is not None, circle_refit_options=opts("refit"))
+
+
+#: Round 15 candidates: the 0.9.0 default (first), and the same plus the chunk guide
+#: (:mod:`tasks.detection.chunk_guide`): in frames where the check has no fit, the nearest fit of
+#: the chunk carried through the cached registrations (``inter``) guides the add rule for weak
+#: peaks and the paint steps, then the arc refit; "guide": ChunkGuideConfig overrides (its
+#: defaults are the candidate). Collect like Round 14 (every paint step off).
+R15_VARIANTS: dict[str, dict[str, Any]] = {
+    "0.9.0 default": R09_DEFAULT,
+    "r15 chunk guide, both ways (candidate: chunk_guide defaults)": {**R09_DEFAULT, "guide": {}},
+    "r15 chunk guide, forward only (causal)": {**R09_DEFAULT, "guide": {"both_ways": False}},
+    "r15 chunk guide, both ways, no arc refit": {**R09_DEFAULT, "guide": {"circle_refit": False}},
+    "r15 chunk guide + mosaic cold start (mosaic true)": {**R09_DEFAULT, "guide": {"mosaic": True}},
 }
 
 
@@ -909,7 +954,7 @@ def context_main(args: Any) -> None:
                              "register": 1000 * sum(c["cpu_register_s"] for c in every) / nfr},
         "variants": {},
     }
-    if args.context_variants in ("extremes", "r12", "r13", "r14"):
+    if args.context_variants in ("extremes", "r12", "r13", "r14", "r15"):
         if args.context_variants == "r12":
             rep = context_r12_report(every, R12_VARIANTS)
             print_r12_report(rep)
@@ -918,6 +963,9 @@ def context_main(args: Any) -> None:
             print_r13_report(rep)
         elif args.context_variants == "r14":
             rep = context_r12_report(every, R14_VARIANTS)
+            print_r13_report(rep)
+        elif args.context_variants == "r15":
+            rep = context_r12_report(every, R15_VARIANTS)
             print_r13_report(rep)
         else:
             rep = context_extremes_report(every, EXTREME_VARIANTS)
@@ -993,13 +1041,14 @@ def main() -> None:
                     help="only run (and cache) the context clips; score nothing (held-out sets before their one look)")
     ap.add_argument("--context-images", action="store_true",
                     help="keep the sampled frames (PNG) in the context cache (Round 10: circle extremes scored post hoc)")
-    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes", "r12", "r13", "r14"), default="base",
+    ap.add_argument("--context-variants", choices=("base", "tune", "final", "extremes", "r12", "r13", "r14", "r15"), default="base",
                     help="detector / after-localisation step pairs scored (--context); extremes (Round 10): the default "
                          "detector (check) vs its circle extremes measured on the arc (needs --context-images caches); r12 (Round 12): "
                          "the 0.7.0 extremes plus hash feet / crease apexes / spot centres measured on the paint; r13 (Round 13): the "
                          "0.8.0 default vs the same plus the camera-free circle extremes (local_extremes); r14 (Round 14): "
                          "the 0.9.0 default vs the same plus the extremes on a refit of the camera to the circles' arcs "
-                         "(circle_refit)")
+                         "(circle_refit); r15 (Round 15): the 0.9.0 default vs the same plus the chunk guide in no-fit frames "
+                         "(tasks/detection/chunk_guide.py: the chunk's nearest fit carried through the cached registrations)")
     ap.add_argument("--context-decode", nargs="+", default=None, metavar="KEY=VALUE",
                     help="Round 11: collect the context runs with these fields of the refiner's decoding on top of the "
                          "manifest's (JSON values), e.g. temporal_camera=true; the cache key records them. Score the "

@@ -232,6 +232,14 @@ def analyze_chunk(
                          _detector_options(cfg.landmark_options, job), job.start) \
         if have["landmark_detection"] and cfg.landmark_detector and not joint else None
     localize, features_fn = have["localize_chunk"], have["appearance_features"]
+    guide_cfg = cfg.guide_config() if localize is not None else None
+    if guide_cfg is not None:  # the guide's add rule needs the refiner's weak peaks (this chunk's view only)
+        refiner = getattr(person if joint else landmark, "landmark_points", None)
+        lpc = getattr(refiner, "config", None)
+        if lpc is not None and (lpc.weak_threshold is None or lpc.weak_threshold > guide_cfg.min_score):
+            from dataclasses import replace
+
+            refiner.config = replace(lpc, weak_threshold=guide_cfg.min_score)
     rink = _rink_for(job) if localize is not None else None
     static_mask: Callable[..., Any] | None = None
     if localize is not None:
@@ -253,9 +261,16 @@ def analyze_chunk(
     prev_gray: npt.NDArray[np.uint8] | None = None
     prev_H: npt.NDArray[np.float64] | None = None
     batch: list[tuple[int, npt.NDArray[np.uint8]]] = []
+    # per frame of the chunk (index − start): its landmarks, the refiner's weak peaks and check fit;
+    # per batch: its frames, the homography it started from, and its localisation (for the guide)
+    f_lms: list[Any] = [None] * F
+    f_weak: list[Any] = [None] * F
+    f_fit: list[Any] = [None] * F
+    locs: list[tuple[list[int], Any, bool, Any]] = []
+    guide_decode: Any = None
 
     def flush() -> None:
-        nonlocal prev_gray, prev_H, class_names
+        nonlocal prev_gray, prev_H, class_names, guide_decode
         if not batch:
             return
         idxs = [idx for idx, _ in batch]
@@ -284,6 +299,7 @@ def analyze_chunk(
             grays = [_gray(img) for img in imgs]
             masks = [static_mask(g.shape[:2], d.xyxy) for g, d in zip(grays, dets, strict=True)] \
                 if dets is not None else None
+            batch_prev_H, batch_has_prev = prev_H, prev_gray is not None
             loc = localize(grays, lms, rink, image_wh=(job.width, job.height), masks=masks,
                            prev_gray=prev_gray, prev_H=prev_H)
             # the step after localisation (Round 8; RinkNet's ``landmark_after``): weak refiner
@@ -298,24 +314,16 @@ def analyze_chunk(
                 lms, loc = after_chunk(lms, weak, loc, (job.width, job.height), rink, after_cfg,
                                        prev_H=prev_H, first_has_prev=prev_gray is not None)
             prev_gray, prev_H = loc.last_gray, loc.last_H
-            for idx, fh, M in zip(idxs, loc.measured, loc.interframe, strict=True):
-                i = idx - job.start
-                hm_nl[i], hm_ni[i], hm_rmse[i], hm_reason[i] = fh.n_landmarks, fh.n_inliers, fh.reproj_rmse_m, fh.reason
-                if fh.H is not None:
-                    hm_H[i] = fh.H
-                    inl["frame"].append(np.full(len(fh.uv_px), idx, np.int64))
-                    inl["uv"].append(fh.uv_px)
-                    inl["xy"].append(fh.xy_m)
-                    inl["names"].append(np.asarray(fh.names, dtype=object).reshape(-1))
-                if M is not None:
-                    inter_H[i] = M
+            locs.append((idxs, batch_prev_H, batch_has_prev, loc))
+            if guide_cfg is not None:
+                records = getattr(lm_src, "last_refiner_records", None) or []
+                if len(records) == len(lms):
+                    for idx, r in zip(idxs, records, strict=True):
+                        f_weak[idx - job.start], f_fit[idx - job.start] = r.weak, r.fit_H
+                guide_decode = getattr(getattr(lm_src, "landmark_points", None), "config", None)
         if lms is not None:
             for idx, lm in zip(idxs, lms, strict=True):
-                lmk["frame"].append(np.full(len(lm), idx, np.int64))
-                lmk["uv"].append(lm.uv)
-                lmk["score"].append(lm.score)
-                lmk["group"].append(lm.group.astype(object))
-                lmk["name"].append(lm.name.astype(object))
+                f_lms[idx - job.start] = lm
         tick("localize")
         batch.clear()
 
@@ -329,6 +337,28 @@ def analyze_chunk(
             flush()
     flush()
     tick("decode")
+    if guide_cfg is not None and rink is not None and locs:
+        locs = _guide_chunk(job, f_lms, f_weak, f_fit, locs, rink, guide_cfg, guide_decode)
+        tick("guide")
+    for idxs, _, _, loc in locs:
+        for idx, fh, M in zip(idxs, loc.measured, loc.interframe, strict=True):
+            i = idx - job.start
+            hm_nl[i], hm_ni[i], hm_rmse[i], hm_reason[i] = fh.n_landmarks, fh.n_inliers, fh.reproj_rmse_m, fh.reason
+            if fh.H is not None:
+                hm_H[i] = fh.H
+                inl["frame"].append(np.full(len(fh.uv_px), idx, np.int64))
+                inl["uv"].append(fh.uv_px)
+                inl["xy"].append(fh.xy_m)
+                inl["names"].append(np.asarray(fh.names, dtype=object).reshape(-1))
+            if M is not None:
+                inter_H[i] = M
+    for i, lm in enumerate(f_lms):
+        if lm is not None:
+            lmk["frame"].append(np.full(len(lm), job.start + i, np.int64))
+            lmk["uv"].append(lm.uv)
+            lmk["score"].append(lm.score)
+            lmk["group"].append(lm.group.astype(object))
+            lmk["name"].append(lm.name.astype(object))
 
     arrays: dict[str, npt.NDArray[Any]] = {
         "frame": np.arange(job.start, job.stop, dtype=np.int64),
@@ -360,6 +390,61 @@ def analyze_chunk(
     with atomic_path(out) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)  # type: ignore[arg-type]
     tick("save")
+    return out
+
+
+def _guide_chunk(
+    job: ChunkJob, lms: list[Any], weak: list[Any], fit_H: list[Any],
+    locs: list[tuple[list[int], Any, bool, Any]], rink: Any, guide_cfg: Any, decode: Any,
+) -> list[tuple[list[int], Any, bool, Any]]:
+    """The chunk guide (:mod:`tasks.detection.chunk_guide`) over a localised chunk: frames
+    without a check fit that the chunk's nearest fit reaches through its registrations get the
+    camera-guided steps (their images decoded again); ``lms`` is updated in place, and the
+    batches from the first changed frame on are measured again (``measure_chunk``, each from the
+    previous batch's last homography, exactly as ``localize_chunk`` measured them). Returns the
+    batches' localisations (unchanged when no frame changed)."""
+    from tasks.detection.chunk_guide import chunk_guides, refine_with_guide
+    from tasks.homography.chunk import measure_chunk
+
+    F = job.stop - job.start
+    inter: list[Any] = [None] * F
+    for idxs, _, _, loc in locs:
+        for idx, M in zip(idxs, loc.interframe, strict=True):
+            inter[idx - job.start] = M
+    if any(lm is None for lm in lms) or all(h is not None for h in fit_H):
+        return locs
+    guides = chunk_guides(lms, fit_H, inter, (job.width, job.height), rink, guide_cfg)
+    todo = {i for i, (G, _) in enumerate(guides) if G is not None and fit_H[i] is None}
+    if not todo:
+        return locs
+    changed: set[int] = set()
+    first, last = job.start + min(todo), job.start + max(todo) + 1
+    for idx, img in read_frames(job.video, FrameRange(first, last)):
+        i = idx - job.start
+        if i not in todo:
+            continue
+        new = refine_with_guide(img, lms[i], weak[i], guides[i][0], rink, decode, guide_cfg)
+        if len(new) != len(lms[i]) or not (np.array_equal(new.uv, lms[i].uv) and np.array_equal(new.score, lms[i].score)
+                                           and np.array_equal(np.asarray(new.name), np.asarray(lms[i].name))):
+            changed.add(i)
+        lms[i] = new
+    if not changed:
+        return locs
+    out: list[tuple[list[int], Any, bool, Any]] = []
+    prev_H: Any = None
+    for idxs, batch_prev_H, has_prev, loc in locs:
+        # a batch is measured again when a frame of it changed, or when it starts from another
+        # homography than it did (the only state one batch hands the next)
+        same_start = (prev_H is None and batch_prev_H is None) or (
+            prev_H is not None and batch_prev_H is not None and np.allclose(prev_H, batch_prev_H, rtol=1e-12, atol=1e-12))
+        if same_start and not any(idx - job.start in changed for idx in idxs):
+            out.append((idxs, batch_prev_H, has_prev, loc))
+            prev_H = loc.last_H
+            continue
+        loc2 = measure_chunk([lms[idx - job.start] for idx in idxs], loc.interframe, rink,
+                             image_wh=(job.width, job.height), prev_H=prev_H, first_has_prev=has_prev)
+        out.append((idxs, prev_H, has_prev, loc2))
+        prev_H = loc2.last_H
     return out
 
 

@@ -53,12 +53,39 @@ class ChunkConfig:
     landmark_options: Mapping[str, Any] = field(default_factory=dict)
     #: frames decoded and sent through the detectors together
     batch_frames: int = 16
+    #: the chunk guide for frames whose landmark check found no camera (Round 15, opt-in;
+    #: :mod:`tasks.detection.chunk_guide`): the chunk's nearest fit, carried through its
+    #: registrations (either way), guides the weak-peak add rule and the paint steps there; the
+    #: batches from the first changed frame on are then measured again with the new points. The
+    #: mapping holds :class:`~tasks.detection.chunk_guide.ChunkGuideConfig` overrides (``{}``:
+    #: its defaults); None (the default) is off. Off because its landmarks did not change the
+    #: localisation of six zoomed-in tuning clips and it costs up to 1.6× the chunk stage's CPU
+    #: there (docs/benchmarks/detection.md, "Lead (round 15)").
+    landmark_guide: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.chunk_s) and self.chunk_s > 0):
             raise InvalidArgumentError("chunk.chunk_s", self.chunk_s, "a positive number of seconds")
         if not 1 <= self.batch_frames <= 1024:
             raise InvalidArgumentError("chunk.batch_frames", self.batch_frames, "an integer in [1, 1024]")
+        if self.landmark_guide is not None:
+            if not isinstance(self.landmark_guide, Mapping):
+                raise InvalidArgumentError("chunk.landmark_guide", self.landmark_guide,
+                                           "None or a mapping of ChunkGuideConfig fields")
+            self.guide_config()  # unknown or bad fields fail here, by name
+
+    def guide_config(self) -> Any:
+        """The :class:`~tasks.detection.chunk_guide.ChunkGuideConfig` of ``landmark_guide``, or
+        None when it is off; an unknown field raises an error listing the valid ones."""
+        if self.landmark_guide is None:
+            return None
+        from tasks.detection.chunk_guide import ChunkGuideConfig
+
+        names = {f.name for f in dataclasses.fields(ChunkGuideConfig)}
+        unknown = sorted(set(self.landmark_guide) - names)
+        if unknown:
+            raise InvalidArgumentError("chunk.landmark_guide", unknown, f"fields of ChunkGuideConfig: {sorted(names)}")
+        return ChunkGuideConfig(**dict(self.landmark_guide))
 
 
 @dataclass(frozen=True)

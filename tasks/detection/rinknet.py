@@ -682,6 +682,16 @@ class RinkNetLandmarkDetector:
         """See :attr:`RinkNetDetector.weak_landmarks`."""
         return self.shared.weak_landmarks
 
+    @property
+    def last_refiner_records(self) -> list[Any]:
+        """See :attr:`RinkNetDetector.last_refiner_records` (the point refiner's per-frame records)."""
+        return self.shared.last_refiner_records
+
+    @property
+    def landmark_points(self) -> Any:
+        """The shared detector's landmark point refiner (None without it)."""
+        return self.shared.landmark_points
+
     def __init__(self, shared: RinkNetDetector | None = None, **kwargs: Any) -> None:
         self.shared = shared or RinkNetDetector(**kwargs)
 

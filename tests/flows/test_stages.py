@@ -187,3 +187,64 @@ def test_each_chunk_gets_its_own_landmark_state_on_the_shared_detector() -> None
         assert shared._lm_prev_H is None  # the views' state never reaches the shared instance
     finally:
         stages._DETECTORS.clear()
+
+
+def test_the_chunk_guide_is_opt_in_and_its_settings_are_checked_by_name() -> None:
+    """``chunk.landmark_guide`` (Round 15) is off by default; ``{}`` gives the guide's own
+    defaults; an unknown or bad field fails when the config is made, naming it; the chunk key
+    follows it."""
+    from tasks.detection.chunk_guide import ChunkGuideConfig
+    from tasks.errors import InvalidArgumentError
+
+    assert ChunkConfig().guide_config() is None
+    assert ChunkConfig(landmark_guide={}).guide_config() == ChunkGuideConfig()
+    assert ChunkConfig(landmark_guide={"max_age": 10}).guide_config().max_age == 10
+    with pytest.raises(InvalidArgumentError, match="max_ages"):
+        ChunkConfig(landmark_guide={"max_ages": 10})
+    with pytest.raises(InvalidArgumentError, match="max_age"):
+        ChunkConfig(landmark_guide={"max_age": 0})
+    with pytest.raises(InvalidArgumentError, match="landmark_guide"):
+        ChunkConfig(landmark_guide=[("max_age", 3)])  # type: ignore[arg-type]
+    on, off = PipelineConfig(chunk=ChunkConfig(landmark_guide={})), PipelineConfig()
+    assert on.stage_digest("chunk") != off.stage_digest("chunk")
+    assert PipelineConfig(chunk=ChunkConfig(landmark_guide=None)).stage_digest("chunk") == off.stage_digest("chunk")
+
+
+def test_measuring_a_chunk_again_batch_by_batch_reproduces_its_localisation(tmp_path: Path) -> None:
+    """The chunk guide measures the batches from its first changed frame on again with
+    ``measure_chunk``, each from the previous batch's last homography. With the landmarks
+    unchanged that must give exactly what ``localize_chunk`` gave batch by batch (the invariant
+    the guide relies on), on an oracle panning clip with the default landmark detector."""
+    import cv2
+
+    from tasks.detection import get_landmark_detector
+    from tasks.homography import localize_chunk
+    from tasks.homography.chunk import measure_chunk
+    from tasks.synth import ClipConfig, write_clip
+
+    cfg = ClipConfig(camera="panning", seed=5, n_frames=12, width=640, height=360)
+    paths = write_clip(cfg, tmp_path)
+    cap = cv2.VideoCapture(str(paths.video))
+    imgs = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        imgs.append(img)
+    det = get_landmark_detector("default").for_video()
+    lms = det.detect(imgs)
+    grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in imgs]
+    locs, prev_gray, prev_H = [], None, None
+    for b in range(0, len(imgs), 4):
+        loc = localize_chunk(grays[b:b + 4], lms[b:b + 4], cfg.rink, image_wh=(640, 360), prev_gray=prev_gray, prev_H=prev_H)
+        locs.append((b, prev_gray is not None, loc))
+        prev_gray, prev_H = loc.last_gray, loc.last_H
+    assert sum(m.H is not None for _, _, loc in locs for m in loc.measured) >= 6
+    prev_H = None
+    for b, has_prev, loc in locs:
+        again = measure_chunk(lms[b:b + 4], loc.interframe, cfg.rink, image_wh=(640, 360), prev_H=prev_H, first_has_prev=has_prev)
+        for m1, m2 in zip(loc.measured, again.measured, strict=True):
+            assert (m1.H is None) == (m2.H is None) and m1.reason == m2.reason
+            if m1.H is not None:
+                np.testing.assert_allclose(m1.H, m2.H, rtol=1e-12, atol=1e-12)
+        prev_H = again.last_H
