@@ -221,16 +221,11 @@ def test_measuring_a_chunk_again_batch_by_batch_reproduces_its_localisation(tmp_
     from tasks.homography import localize_chunk
     from tasks.homography.chunk import measure_chunk
     from tasks.synth import ClipConfig, write_clip
+    from tasks.video import FrameRange, read_frames
 
     cfg = ClipConfig(camera="panning", seed=5, n_frames=12, width=640, height=360)
     paths = write_clip(cfg, tmp_path)
-    cap = cv2.VideoCapture(str(paths.video))
-    imgs = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        imgs.append(img)
+    imgs = [img for _, img in read_frames(paths.video, FrameRange(0, 12))]
     det = get_landmark_detector("default").for_video()
     lms = det.detect(imgs)
     grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in imgs]

@@ -10,23 +10,23 @@ import math
 import cv2
 import numpy as np
 import pytest
+from far_circle import (
+    CENTRE,
+    H,
+    W,
+    _extremes,
+    _feet,
+    _project,
+    render_far_circle,
+)
 from look_at import look_at_rink_to_image
 
 from tasks.detection import chunk_guide as cg
-from tasks.detection import circle_extremes as ce
-from tasks.detection.hash_feet import HashFoot, hash_feet
 from tasks.detection.landmark_point import LandmarkPointDecodeConfig
 from tasks.detection.types import LandmarkDetections
 from tasks.errors import InvalidArgumentError
 from tasks.rink import NHL
 
-W, H = 1280, 720
-SS = 3
-ICE = (232, 234, 236)
-RED = (45, 40, 190)
-CENTRE = (NHL.end_spot_x_m, NHL.spot_offset_y_m)  # the right far circle and its end spot
-R = NHL.faceoff_circle_radius_m
-SPOT_R = NHL.faceoff_spot_diameter_m / 2
 #: the 0.9.0 paint steps (manifest decode), without the camera-free local extremes so that only
 #: the camera-guided steps can place an extreme
 DECODE = LandmarkPointDecodeConfig(
@@ -92,43 +92,12 @@ def test_a_failed_registration_breaks_the_chain_in_both_directions() -> None:
 
 # --- renders ------------------------------------------------------------------------------------
 
-def _poly(G: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    uv, _ = ce._apply(G, xy)
-    return np.round((uv * SS - 0.5) * 16).astype(np.int32)
-
-
-def _project(G: np.ndarray, xy: tuple[float, float]) -> np.ndarray:
-    return ce._apply(G, np.array([xy]))[0][0]
-
-
-def _feet() -> list[HashFoot]:
-    return [f for f in hash_feet(NHL) if f.centre_xy == CENTRE]
-
-
-def _extremes() -> list[ce.CircleExtreme]:
-    return [e for e in ce.circle_extremes(NHL) if e.centre_xy == CENTRE]
-
 
 def _scene(spot: bool = False, paint: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """A zoomed-in view of the right far circle (≈ 250–300 px radius), supersampled; the frame and
     the true rink → image homography."""
     G = look_at_rink_to_image((CENTRE[0] - 1.0, CENTRE[1] - 1.5), back_m=14.0, height_m=7.0, f_px=1500.0, wh=(W, H))
-    canvas = np.full((H * SS, W * SS, 3), ICE, np.uint8)
-    th = np.linspace(0, 2 * math.pi, 2000, endpoint=False)
-    w = 2 * 0.0254
-    if paint:
-        for rr, col in ((R + w / 2, RED), (R - w / 2, ICE)):
-            cv2.fillPoly(canvas, [_poly(G, np.column_stack([CENTRE[0] + rr * np.cos(th), CENTRE[1] + rr * np.sin(th)]))],
-                         col, cv2.LINE_AA, 4)
-        for f in _feet():
-            fx, fy = f.foot_xy
-            y1 = fy + f.out_y * NHL.hash_length_m
-            rect = np.array([[fx - w / 2, fy], [fx + w / 2, fy], [fx + w / 2, y1], [fx - w / 2, y1]])
-            cv2.fillPoly(canvas, [_poly(G, rect)], RED, cv2.LINE_AA, 4)
-    if spot:
-        cv2.fillPoly(canvas, [_poly(G, np.column_stack([CENTRE[0] + SPOT_R * np.cos(th), CENTRE[1] + SPOT_R * np.sin(th)]))],
-                     RED, cv2.LINE_AA, 4)
-    return np.asarray(cv2.resize(canvas, (W, H), interpolation=cv2.INTER_AREA), np.uint8), G
+    return render_far_circle(G, circle=paint, spot=spot, hashes=paint), G
 
 
 def _inside(p: np.ndarray, m: float = 20.0) -> bool:

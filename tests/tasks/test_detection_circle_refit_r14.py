@@ -8,45 +8,30 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
+from far_circle import (
+    CENTRE,
+    ICE,
+    H,
+    R,
+    W,
+    _extremes,
+    _feet,
+    _project,
+    render_far_circle,
+)
 from look_at import look_at_rink_to_image
 
 from tasks.detection import circle_extremes as ce
 from tasks.detection import circle_refit as cr
-from tasks.detection.hash_feet import HashFoot, hash_feet
 from tasks.detection.landmark_point import LandmarkPointDecodeConfig
 from tasks.detection.types import LandmarkDetections
 from tasks.errors import InvalidArgumentError
 from tasks.rink import NHL
 
-W, H = 1280, 720
-SS = 3  # supersampling of the renders
-ICE = (232, 234, 236)
-RED = (45, 40, 190)
-CENTRE = (NHL.end_spot_x_m, NHL.spot_offset_y_m)  # the right far circle and its end spot
-R = NHL.faceoff_circle_radius_m
-SPOT_R = NHL.faceoff_spot_diameter_m / 2
 #: the Round-14 candidate's settings (the module defaults), without the residual gate
 CAND = cr.CircleRefitConfig(min_fit_residual_px=0.0)
-
-
-def _poly(G: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    uv, _ = ce._apply(G, xy)
-    return np.round((uv * SS - 0.5) * 16).astype(np.int32)  # pixel centres at col + 0.5; 4 fractional bits
-
-
-def _project(G: np.ndarray, xy: tuple[float, float]) -> np.ndarray:
-    return ce._apply(G, np.array([xy]))[0][0]
-
-
-def _feet() -> list[HashFoot]:
-    return [f for f in hash_feet(NHL) if f.centre_xy == CENTRE]
-
-
-def _extremes() -> list[ce.CircleExtreme]:
-    return [e for e in ce.circle_extremes(NHL) if e.centre_xy == CENTRE]
 
 
 def _scene(circle: bool = True, spot: bool = True,
@@ -59,22 +44,7 @@ def _scene(circle: bool = True, spot: bool = True,
 
 def _render(G: np.ndarray, circle: bool = True, spot: bool = True) -> np.ndarray:
     """The right far circle's paint seen through the rink → image homography ``G``."""
-    canvas = np.full((H * SS, W * SS, 3), ICE, np.uint8)
-    th = np.linspace(0, 2 * math.pi, 2000, endpoint=False)
-    w = 2 * 0.0254
-    if circle:
-        for rr, col in ((R + w / 2, RED), (R - w / 2, ICE)):
-            cv2.fillPoly(canvas, [_poly(G, np.column_stack([CENTRE[0] + rr * np.cos(th), CENTRE[1] + rr * np.sin(th)]))],
-                         col, cv2.LINE_AA, 4)
-        for f in _feet():
-            fx, fy = f.foot_xy
-            y1 = fy + f.out_y * NHL.hash_length_m
-            rect = np.array([[fx - w / 2, fy], [fx + w / 2, fy], [fx + w / 2, y1], [fx - w / 2, y1]])
-            cv2.fillPoly(canvas, [_poly(G, rect)], RED, cv2.LINE_AA, 4)
-    if spot:
-        cv2.fillPoly(canvas, [_poly(G, np.column_stack([CENTRE[0] + SPOT_R * np.cos(th), CENTRE[1] + SPOT_R * np.sin(th)]))],
-                     RED, cv2.LINE_AA, 4)
-    return np.asarray(cv2.resize(canvas, (W, H), interpolation=cv2.INTER_AREA), np.uint8)
+    return render_far_circle(G, circle=circle, spot=spot, hashes=circle)
 
 
 def _inside(p: np.ndarray, m: float = 20.0) -> bool:
