@@ -30,6 +30,11 @@ the others did not help on the tuning seeds, docs/benchmarks/tracking.md):
   its own detector class or its track's settled class (an opponent: a contact; a teammate's box
   can still hide a swap).
 
+* **ambiguous encounter** (round 15; opt-in, ``encounter_cut_m`` 0 = off) — two tracks of the same
+  settled class come within ``encounter_cut_m`` of each other with overlapping boxes: both are
+  cut after their closest approach (:func:`encounter_cuts`), the continuous-tracking counterpart
+  of the ambiguous gap; applied after :func:`link_merge_gaps`.
+
 A track is cut into fragments at the union of the cuts; the first fragment keeps its
 ``track_id``, later fragments get new ids above every existing id.
 
@@ -94,6 +99,14 @@ class SplitConfig:
             before or after the gap is covered to this share of its area by another track's
             box of that frame, or the box interpolated across the gap on half its frames (module
             docstring; needs ``xyxy``); 0 disables.
+        encounter_cut_m / encounter_cut_iou / encounter_cut_max_frames / encounter_cut_min_rows:
+            ambiguous-encounter cuts (round 15, :func:`encounter_cuts`; opt-in,
+            ``encounter_cut_m`` 0 disables): two tracks of the same settled class whose foot
+            points come within ``encounter_cut_m`` metres on a frame where their boxes overlap
+            by IoU ≥ ``encounter_cut_iou`` are both cut just after their closest approach
+            (encounters longer than ``encounter_cut_max_frames`` frames are skating together
+            and are not cut; a track is cut only with ≥ ``encounter_cut_min_rows`` rows on each
+            side). Applied after :func:`link_merge_gaps`, so the pieces are left to stitching.
     """
 
     min_segment_rows: int = 6
@@ -118,6 +131,10 @@ class SplitConfig:
     gap_cut_min_jump_m: float = 0.75
     gap_cut_merge_cover: float = 0.5
     gap_cut_merge_other_class: bool = True
+    encounter_cut_m: float = 0.0
+    encounter_cut_iou: float = 0.1
+    encounter_cut_max_frames: int = 45
+    encounter_cut_min_rows: int = 5
 
     def __post_init__(self) -> None:
         if not (isinstance(self.merge_link_frames, int) and not isinstance(self.merge_link_frames, bool)
@@ -137,9 +154,20 @@ class SplitConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InvalidArgumentError(name, v, "a finite number ≥ 0 (0 disables)")
+        for name in ("encounter_cut_m",):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+                raise InvalidArgumentError(name, v, "a finite number ≥ 0 (0 disables)")
+        if not (isinstance(self.encounter_cut_iou, int | float) and not isinstance(self.encounter_cut_iou, bool)
+                and 0.0 <= self.encounter_cut_iou <= 1.0):
+            raise InvalidArgumentError("encounter_cut_iou", self.encounter_cut_iou, "a number in [0, 1]")
         for name in ("min_segment_rows", "appearance_window", "shared_max_gap", "merge_app_rows"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
+                raise InvalidArgumentError(name, v, "an integer ≥ 1")
+        for name in ("encounter_cut_max_frames", "encounter_cut_min_rows"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InvalidArgumentError(name, v, "an integer ≥ 1")
         if not (isinstance(self.min_class_share, int | float) and 0.5 < self.min_class_share <= 1.0):
             raise InvalidArgumentError("min_class_share", self.min_class_share, "a number in (0.5, 1]")
@@ -556,7 +584,81 @@ def split_tracks(track_ids: npt.ArrayLike, frames: npt.ArrayLike, roles: npt.Arr
     if xyxy is not None and config.merge_link_frames > 0:
         new_ids, _ = link_merge_gaps(new_ids, fr, np.asarray(xyxy, dtype=float), labels, rink_xy, fps, config,
                                      link_features)
+    if config.encounter_cut_m > 0 and rink_xy is not None:
+        ecuts = encounter_cuts(new_ids, fr, np.asarray(rink_xy, dtype=float), labels, config,
+                               None if xyxy is None else np.asarray(xyxy, dtype=float))
+        next_id = int(new_ids.max()) + 1 if n else 1
+        for t, ks in sorted(ecuts.items()):
+            rows = np.flatnonzero(new_ids == t)
+            rows = rows[np.argsort(fr[rows], kind="stable")]
+            for k in sorted(ks):
+                new_ids[rows[k:]] = next_id
+                cuts.append((t, int(fr[rows[k]]), "encounter"))
+                next_id += 1
     return new_ids, cuts
+
+
+def encounter_cuts(track_ids: IntArray, frames: IntArray, rink_xy: FloatArray, labels: npt.NDArray[np.str_],
+                   config: SplitConfig, xyxy: FloatArray | None = None) -> dict[int, list[int]]:
+    """Per track id, row positions k (its rows sorted by frame) just after an ambiguous
+    same-class encounter (round 15; ``encounter_cut_m`` 0 disables).
+
+    An encounter of tracks A and B (the same non-empty settled class at ``min_class_share``) is
+    a run of frames on which both have a row with a rink position, their foot points lie within
+    ``encounter_cut_m`` metres and (with ``xyxy``) their boxes overlap by IoU ≥
+    ``encounter_cut_iou``; runs ≤ 3 frames apart join. The online tracker may have swapped the
+    two there, and no offline cue tells a swap from a bounce or a pass (docs/benchmarks/
+    tracking.md, rounds 7–9), so both tracks are cut at their first row after the closest
+    approach and identity across it is left to stitching. Runs spanning more than
+    ``encounter_cut_max_frames`` frames (skating together) are not cut; a track is cut only where
+    it keeps ≥ ``encounter_cut_min_rows`` rows on each side.
+    """
+    from tasks.tracking.matching import iou_matrix
+
+    out: dict[int, list[int]] = {}
+    if config.encounter_cut_m <= 0 or len(track_ids) == 0:
+        return out
+    tid = np.asarray(track_ids, dtype=np.int64)
+    fr = np.asarray(frames, dtype=np.int64)
+    xy = np.asarray(rink_xy, dtype=float)
+    boxes = None if xyxy is None else np.asarray(xyxy, dtype=float)
+    settled = _settled_by_track(tid, labels, config.min_class_share)
+    ok = np.isfinite(xy).all(axis=1) & np.array([settled.get(int(t), "") != "" for t in tid], dtype=bool)
+    rows_ok = np.flatnonzero(ok)
+    order = rows_ok[np.argsort(fr[rows_ok], kind="stable")]
+    _, first = np.unique(fr[order], return_index=True)
+    close: dict[tuple[int, int], list[tuple[int, float]]] = {}
+    for rows in np.split(order, first[1:]) if len(order) else []:
+        if len(rows) < 2:
+            continue
+        cls = np.array([settled[int(t)] for t in tid[rows]])
+        d = np.linalg.norm(xy[rows][:, None, :] - xy[rows][None, :, :], axis=2)
+        hit = (d <= config.encounter_cut_m) & (cls[:, None] == cls[None, :])
+        if boxes is not None:
+            hit &= iou_matrix(boxes[rows], boxes[rows]) >= config.encounter_cut_iou
+        for i, j in zip(*np.nonzero(np.triu(hit, k=1)), strict=True):
+            a, b = int(tid[rows[i]]), int(tid[rows[j]])
+            if a == b:
+                continue
+            key = (a, b) if a < b else (b, a)
+            close.setdefault(key, []).append((int(fr[rows[i]]), float(d[i, j])))
+    track_frames = {int(t): np.sort(fr[tid == t]) for t in np.unique(tid)}
+    for (a, b), hits in close.items():
+        hits.sort()
+        f_arr = np.array([h[0] for h in hits])
+        d_arr = np.array([h[1] for h in hits])
+        for run in np.split(np.arange(len(hits)), np.flatnonzero(np.diff(f_arr) > 3) + 1):
+            if f_arr[run[-1]] - f_arr[run[0]] + 1 > config.encounter_cut_max_frames:
+                continue
+            f_min = int(f_arr[run[int(np.argmin(d_arr[run]))]])
+            for t in (a, b):
+                tf = track_frames[t]
+                k = int(np.searchsorted(tf, f_min, side="right"))
+                if k >= config.encounter_cut_min_rows and len(tf) - k >= config.encounter_cut_min_rows:
+                    out.setdefault(t, [])
+                    if k not in out[t]:
+                        out[t].append(k)
+    return {t: sorted(ks) for t, ks in out.items()}
 
 
 def link_merge_gaps(track_ids: npt.ArrayLike, frames: npt.ArrayLike, xyxy: FloatArray, labels: npt.ArrayLike,
