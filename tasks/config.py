@@ -113,7 +113,10 @@ class PipelineConfig:
     def stage_settings(self, stage: str) -> dict[str, Any]:
         """The settings of ``stage`` alone (one of :data:`STAGES`)."""
         if stage == "chunk":
-            return dataclasses.asdict(self.chunk)
+            settings = dataclasses.asdict(self.chunk)
+            if settings["landmark_guide"] is None:  # off: the digest of the stage before the option existed
+                del settings["landmark_guide"]
+            return settings
         if stage == "stabilize":
             return {"options": dict(self.stabilize_options)}
         if stage == "tracking":
