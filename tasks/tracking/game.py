@@ -172,9 +172,17 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
             if reid.cut_jump > 0:
                 sp = dataclasses.replace(sp, appearance_jump=reid.cut_jump)
                 cut_feats = rfeats
-        new_ids, cuts = split_tracks(df["track_id"].to_numpy(), df["frame"].to_numpy(), df["_role"].to_numpy(),
-                                     df["_team"].to_numpy(), cut_feats, _rink_points(df, Hs), fps, sp,
-                                     df[["x1", "y1", "x2", "y2"]].to_numpy(float), link_features=rfeats)
+        split_args = (df["track_id"].to_numpy(), df["frame"].to_numpy(), df["_role"].to_numpy(),
+                      df["_team"].to_numpy(), cut_feats, _rink_points(df, Hs), fps)
+        boxes = df[["x1", "y1", "x2", "y2"]].to_numpy(float)
+        new_ids, cuts = split_tracks(*split_args, sp, boxes, link_features=rfeats)
+        if sp.encounter_cut_m > 0 and sp.encounter_keep_player:
+            if crossing is not False:
+                raise TrackingInputError("split", "encounter_keep_player with crossing off", "crossing on")
+            # the tracks before the encounter cuts: their stitching gives player_id (below)
+            base_ids, _ = split_tracks(*split_args, dataclasses.replace(sp, encounter_cut_m=0.0), boxes,
+                                       link_features=rfeats)
+            df["_base"] = base_ids
         df["track_id"] = new_ids
         counters["track_splits"] = sum(why not in ("shared", "crossed") for _, _, why in cuts)
         for _, _, why in cuts:
@@ -192,14 +200,14 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         counters["crossing_swaps"] = len(swaps)
 
     # roles and teams per track
-    votes = vote_roles_and_teams(df["track_id"], df["_role"], df["_team"])
-    track_feat = _mean_features(df["track_id"].to_numpy(), feats)
-    need = votes.index[(votes["team"] == "unknown") & (votes["role"] != "referee")]
-    if len(need) and track_feat:
-        have = [t for t in need if t in track_feat]
-        labels: npt.NDArray[np.str_] | list[str] = cluster_teams(np.stack([track_feat[t] for t in have])) if have else []
-        votes.loc[have, "team"] = labels
-        counters["tracks_team_from_colour"] = len(have)
+    votes, track_feat, n_colour = _votes(df["track_id"], df["_role"], df["_team"], feats)
+    if n_colour is not None:
+        counters["tracks_team_from_colour"] = n_colour
+    base: tuple[dict[int, int], pd.DataFrame, dict[int, FloatArray]] | None = None
+    if "_base" in df.columns:  # encounter_keep_player: the pre-cut tracks' votes and features, for stitching
+        bvotes, bfeat, _ = _votes(df["_base"], df["_role"], df["_team"], feats)
+        base = (dict(zip(df["track_id"].astype(int), df["_base"].astype(int), strict=True)), bvotes, bfeat)
+        df = df.drop(columns=["_base"])
     df["role"] = df["track_id"].map(votes["role"])
     df["team"] = df["track_id"].map(votes["team"])
     df = df.drop(columns=["_role", "_team"])
@@ -232,8 +240,15 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
         df["player_id"] = df["track_id"]
     else:
         sc = stitch if isinstance(stitch, StitchConfig) else StitchConfig()
-        mapping = stitch_fragments(df, track_feat, fps, sc)
-        df["player_id"] = df["track_id"].map(mapping).astype(np.int64)
+        if base is None:
+            mapping = stitch_fragments(df, track_feat, fps, sc)
+            df["player_id"] = df["track_id"].map(mapping).astype(np.int64)
+        else:  # the pieces of one pre-cut track share its player: stitch the pre-cut tracks
+            to_base, bvotes, bfeat = base
+            bid = df["track_id"].map(to_base)
+            sdf = df.assign(track_id=bid, team=bid.map(bvotes["team"]), role=bid.map(bvotes["role"]))
+            mapping = stitch_fragments(sdf, bfeat, fps, sc)
+            df["player_id"] = bid.map(mapping).astype(np.int64)
         counters["fragments"] = int(df["track_id"].nunique())
         counters["players"] = int(df["player_id"].nunique())
     df = df[COLUMNS].sort_values(["frame", "track_id"]).reset_index(drop=True)
@@ -242,6 +257,23 @@ def track_game(detections: Sequence[Detections], features: Sequence[npt.NDArray[
     df.attrs["counters"] = counters
     log.info("track_game: %d frames, %d tracks, counters %s", F, df["track_id"].nunique(), counters)
     return df
+
+
+def _votes(track_ids: pd.Series, roles: pd.Series, teams: pd.Series, feats: FloatArray | None
+           ) -> tuple[pd.DataFrame, dict[int, FloatArray], int | None]:
+    """Per track: the voted role and team (team from appearance colour where the votes say
+    unknown), the mean appearance, and how many teams came from colour (None: none needed it,
+    or no appearance)."""
+    votes = vote_roles_and_teams(track_ids, roles, teams)
+    track_feat = _mean_features(track_ids.to_numpy(), feats)
+    need = votes.index[(votes["team"] == "unknown") & (votes["role"] != "referee")]
+    n: int | None = None
+    if len(need) and track_feat:
+        have = [t for t in need if t in track_feat]
+        labels: npt.NDArray[np.str_] | list[str] = cluster_teams(np.stack([track_feat[t] for t in have])) if have else []
+        votes.loc[have, "team"] = labels
+        n = len(have)
+    return votes, track_feat, n
 
 
 def interpolate_gaps(df: pd.DataFrame, max_gap_frames: int, H: FloatArray | None = None) -> pd.DataFrame:

@@ -107,6 +107,11 @@ class SplitConfig:
             (encounters longer than ``encounter_cut_max_frames`` frames are skating together
             and are not cut; a track is cut only with ≥ ``encounter_cut_min_rows`` rows on each
             side). Applied after :func:`link_merge_gaps`, so the pieces are left to stitching.
+        encounter_keep_player: with encounter cuts (lead, round 15; opt-in), the pieces of one
+            online track keep that track's player identity: ``track_game`` stitches the tracks
+            as they were before the encounter cuts into ``player_id``, so the cuts give the
+            velocity stage purer tracks (``track_id``) without letting the stitcher guess through
+            an undecidable same-team encounter. Needs ``crossing`` off.
     """
 
     min_segment_rows: int = 6
@@ -135,6 +140,7 @@ class SplitConfig:
     encounter_cut_iou: float = 0.1
     encounter_cut_max_frames: int = 45
     encounter_cut_min_rows: int = 5
+    encounter_keep_player: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.merge_link_frames, int) and not isinstance(self.merge_link_frames, bool)
@@ -165,6 +171,8 @@ class SplitConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise InvalidArgumentError(name, v, "an integer ≥ 1")
+        if not isinstance(self.encounter_keep_player, bool):
+            raise InvalidArgumentError("encounter_keep_player", self.encounter_keep_player, "True or False")
         for name in ("encounter_cut_max_frames", "encounter_cut_min_rows"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):

@@ -129,3 +129,31 @@ def test_a_track_with_too_few_rows_after_the_encounter_is_not_cut() -> None:
 def test_bad_values_are_refused(field: str, value: object) -> None:
     with pytest.raises(InvalidArgumentError):
         SplitConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_keep_player_gives_the_cut_tracks_and_the_uncut_players() -> None:
+    """``encounter_keep_player`` (lead, round 15): ``track_id`` is the encounter-cut run's, and
+    ``player_id`` is exactly the run without encounter cuts (its pieces are stitched as the
+    pre-cut tracks); with crossing on it is refused."""
+    from tasks.tracking import track_game
+    from tasks.tracking.errors import TrackingInputError
+    from tasks.tracking.simulate import DetectionNoise, detections_from_truth, simulate_game
+
+    g = simulate_game(0, n_frames=240, camera="panning", width=640, height=360, n_per_team=4)
+    dets, _, feats = detections_from_truth(g, DetectionNoise(), seed=0)
+    base = track_game(dets, feats, g.H, g.fps)
+    cut = track_game(dets, feats, g.H, g.fps, split=SplitConfig(encounter_cut_m=1.5))
+    keep = track_game(dets, feats, g.H, g.fps, split=SplitConfig(encounter_cut_m=1.5, encounter_keep_player=True))
+    assert cut.attrs["counters"]["track_splits_encounter"] >= 4
+    assert keep["track_id"].nunique() > base["track_id"].nunique()
+    np.testing.assert_array_equal(keep["track_id"].to_numpy(), cut["track_id"].to_numpy())
+    rows = ["frame", "x1", "y1"]
+    joined = base.set_index(rows)[["player_id"]].join(keep.set_index(rows)[["player_id"]], rsuffix="_keep", how="inner")
+    assert len(joined) >= 0.99 * len(base)
+    np.testing.assert_array_equal(joined["player_id"].to_numpy(), joined["player_id_keep"].to_numpy())
+    assert (cut.groupby("track_id")["player_id"].nunique() == 1).all()  # one player per track either way
+    with pytest.raises(TrackingInputError, match="crossing"):
+        track_game(dets, feats, g.H, g.fps, split=SplitConfig(encounter_cut_m=1.5, encounter_keep_player=True),
+                   crossing=True)
+    with pytest.raises(InvalidArgumentError, match="encounter_keep_player"):
+        SplitConfig(encounter_keep_player=1)  # type: ignore[arg-type]
