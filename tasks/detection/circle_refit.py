@@ -471,6 +471,12 @@ def refine_refit_extremes(
         if (not len(near) or float(near.min()) > radius) and near_add > radius:
             add_uv.append(q)
 
+    def _move_if_near(j: int, q: FloatArray) -> None:
+        # detection j moves onto its measurement q (and is marked moved) when q is within max_move
+        if float(np.hypot(*(q - uv[j]))) <= config.max_move_px * px:
+            uv[j] = q
+            moved[j] = True
+
     for ext, G2 in fits:
         e0 = ext[0]
         th = np.array([*(e.angle_rad for e in ext), *e0.feet_rad])
@@ -487,9 +493,7 @@ def refine_refit_extremes(
             if q is None:
                 continue
             if has:
-                if float(np.hypot(*(q - uv[j]))) <= config.max_move_px * px:
-                    uv[j] = q
-                    moved[j] = True
+                _move_if_near(j, q)
             else:
                 _add_if_free(q, radius)
         for f in feet_by_centre.get(e0.centre_xy, []):
@@ -508,9 +512,8 @@ def refine_refit_extremes(
             if q is None:
                 continue
             if has:
-                if float(np.hypot(*(q - uv[j]))) <= config.max_move_px * px:
-                    uv[j] = q
-                moved[j] = True
+                _move_if_near(j, q)
+                moved[j] = True  # a foot with a detection is settled whether or not it moved
             elif config.add:
                 _add_if_free(q, radius)
     return with_added_circle_points(uv, score, group, name, add_uv, config.add_score)
