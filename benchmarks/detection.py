@@ -954,19 +954,13 @@ def context_main(args: Any) -> None:
                              "register": 1000 * sum(c["cpu_register_s"] for c in every) / nfr},
         "variants": {},
     }
-    if args.context_variants in ("extremes", "r12", "r13", "r14", "r15"):
-        if args.context_variants == "r12":
-            rep = context_r12_report(every, R12_VARIANTS)
-            print_r12_report(rep)
-        elif args.context_variants == "r13":
-            rep = context_r12_report(every, R13_VARIANTS)
-            print_r13_report(rep)
-        elif args.context_variants == "r14":
-            rep = context_r12_report(every, R14_VARIANTS)
-            print_r13_report(rep)
-        elif args.context_variants == "r15":
-            rep = context_r12_report(every, R15_VARIANTS)
-            print_r13_report(rep)
+    rounds = {"r12": (R12_VARIANTS, print_r12_report), "r13": (R13_VARIANTS, print_r13_report),
+              "r14": (R14_VARIANTS, print_r13_report), "r15": (R15_VARIANTS, print_r13_report)}
+    if args.context_variants in ("extremes", *rounds):
+        if args.context_variants in rounds:
+            variants, printer = rounds[args.context_variants]
+            rep = context_r12_report(every, variants)
+            printer(rep)
         else:
             rep = context_extremes_report(every, EXTREME_VARIANTS)
             print_extremes_report(rep)
