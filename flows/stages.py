@@ -18,7 +18,7 @@ import json
 import os
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -237,8 +237,6 @@ def analyze_chunk(
         refiner = getattr(person if joint else landmark, "landmark_points", None)
         lpc = getattr(refiner, "config", None)
         if lpc is not None and (lpc.weak_threshold is None or lpc.weak_threshold > guide_cfg.min_score):
-            from dataclasses import replace
-
             refiner.config = replace(lpc, weak_threshold=guide_cfg.min_score)
     rink = _rink_for(job) if localize is not None else None
     static_mask: Callable[..., Any] | None = None
@@ -314,7 +312,8 @@ def analyze_chunk(
                 lms, loc = after_chunk(lms, weak, loc, (job.width, job.height), rink, after_cfg,
                                        prev_H=prev_H, first_has_prev=prev_gray is not None)
             prev_gray, prev_H = loc.last_gray, loc.last_H
-            locs.append((idxs, batch_prev_H, batch_has_prev, loc))
+            # kept for the frames' tables (and the guide); its last frame image is not needed again
+            locs.append((idxs, batch_prev_H, batch_has_prev, replace(loc, last_gray=None)))
             if guide_cfg is not None:
                 records = getattr(lm_src, "last_refiner_records", None) or []
                 if len(records) == len(lms):
